@@ -1,0 +1,52 @@
+"""The ``kinect-ukf`` command: thin subcommands over the core, io and evaluation packages.
+
+Each subcommand lives in its own module with ``register(subparsers)``, which adds a
+parser and sets ``func`` to a callable ``func(args) -> int``.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..core.errors import UserError
+
+#: Subcommand modules, in the order ``--help`` lists them.
+SUBCOMMANDS = ("filter_cmd", "plot_cmd", "bench_cmd", "launch_cmd", "simulate_cmd", "evaluate_cmd", "score_cmd")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="kinect-ukf",
+        description="Filter Kinect v2 skeletons with the two-chain kinematic UKF.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"{__name__}.{name}":
+                continue  # subcommand not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"kinect-ukf: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("kinect-ukf: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

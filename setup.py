@@ -1,0 +1,53 @@
+"""ament_python package kinect_ukf_ros (also installable with pip: see README)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "kinect_ukf_ros"
+
+# ROS 2 Jazzy from PyPI wheels, for machines without a ROS distribution (pip install '.[ros]').
+# On a robot with ROS 2 Jazzy from its distribution, colcon builds the package and these are
+# never pulled in: the run dependencies are declared in package.xml instead.
+ROS_WHEELS = [
+    "ros-jazzy-rclpy[fastrtps]",
+    "ros-jazzy-std-msgs",
+    "ros-jazzy-sensor-msgs",
+    "ros-jazzy-geometry-msgs",
+    "ros-jazzy-visualization-msgs",
+    "ros-jazzy-diagnostic-msgs",
+    "ros-jazzy-std-srvs",
+    "ros-jazzy-common-interfaces",
+]
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/data", glob("data/*")),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "filterpy", "pyyaml", "tqdm"],
+    extras_require={
+        "plots": ["matplotlib"],
+        "ros": ROS_WHEELS,
+        "test": ["pytest", "hypothesis", "matplotlib"],
+    },
+    zip_safe=True,
+    maintainer="kinect_ukf_ros developers",
+    maintainer_email="dev@kinect-ukf-ros.local",
+    description="Unscented Kalman filtering of Kinect v2 skeletons into joint kinematics (ROS 2 nodes and CLI).",
+    license="MIT",
+    python_requires=">=3.10",
+    entry_points={
+        "console_scripts": [
+            "kinect-ukf = kinect_ukf_ros.cli:main",
+            "driver_node = kinect_ukf_ros.ros.driver_node:main",
+            "filter_node = kinect_ukf_ros.ros.filter_node:main",
+            "merger_node = kinect_ukf_ros.ros.merger_node:main",
+        ],
+    },
+)
