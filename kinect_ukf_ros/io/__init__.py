@@ -1,0 +1,138 @@
+"""Reading and writing skeleton recordings and filtered tables.
+
+Formats (detected from the content, not the file name):
+
+* the project CSV (:mod:`.project_csv`): header row starting with ``time``;
+* NTU RGB+D ``.skeleton`` files (:mod:`.ntu`): a first line holding only a frame count;
+* the Kinect SDK 2.0 dump of Microsoft's KinectReader (:mod:`.kinect_sdk`): lines of
+  ticks and 25 x (x, y, z, state), comma separated.
+
+Every mistake in a file raises :class:`~kinect_ukf_ros.core.errors.UserError` with one
+line ``<file>: line <n>: <problem>``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..core.errors import UserError
+from . import kinect_sdk, ntu, project_csv
+from ._common import file_error, read_text, short, split_lines
+from .project_csv import write_recording_csv
+from .recording import FORMAT_KINECT_SDK, FORMAT_NTU, FORMAT_PROJECT_CSV, FORMATS, Recording
+from .table_csv import read_table_csv, write_table_csv
+
+#: File name endings that :func:`list_recordings` takes as recordings in a folder.
+RECORDING_SUFFIXES = (".csv", ".skeleton", ".txt")
+#: Ending of the filter command's outputs, which a folder listing skips.
+FILTERED_SUFFIX = "_filtered.csv"
+
+_PARSERS = {
+    FORMAT_PROJECT_CSV: project_csv.parse,
+    FORMAT_NTU: ntu.parse,
+    FORMAT_KINECT_SDK: kinect_sdk.parse,
+}
+
+
+def detect_format(path: Path | str, text: str) -> str:
+    """Tell the format of a recording from its first non-blank line.
+
+    Parameters
+    ----------
+    path : path-like
+        File name, for messages.
+    text : str
+        The file's content.
+
+    Returns
+    -------
+    str
+        One of :data:`FORMATS`.
+
+    Raises
+    ------
+    UserError
+        Empty file, or a first line that fits no format.
+    """
+    for number, line in enumerate(split_lines(text), start=1):
+        if not line.strip():
+            continue
+        if project_csv.looks_like(line):
+            return FORMAT_PROJECT_CSV
+        if ntu.looks_like(line):
+            return FORMAT_NTU
+        if kinect_sdk.looks_like(line):
+            return FORMAT_KINECT_SDK
+        raise file_error(
+            path,
+            f"unknown format: {short(line.strip())} is neither a project CSV header (starting "
+            "with 'time'), an NTU .skeleton frame count, nor a Kinect SDK dump line "
+            "(ticks, then x, y, z, state per joint)",
+            number,
+        )
+    raise file_error(path, "empty file")
+
+
+def read_recording(path: Path | str) -> Recording:
+    """Read a skeleton recording in any supported format (detected from its content).
+
+    Parameters
+    ----------
+    path : path-like
+        The file. It is only read, never written.
+
+    Returns
+    -------
+    Recording
+        Its frames; ``Recording.main_participant()`` gives the arrays the filter takes.
+
+    Raises
+    ------
+    UserError
+        Missing or unreadable file, empty file, unknown format, or any content error
+        (one line naming the file, the line and the problem).
+    """
+    path = Path(path)
+    text = read_text(path)
+    fmt = detect_format(path, text)
+    return _PARSERS[fmt](path, text)
+
+
+def list_recordings(folder: Path | str) -> list[Path]:
+    """The recordings in a folder (not recursive), sorted by name.
+
+    Files ending in :data:`RECORDING_SUFFIXES` (any case) are taken, except hidden files
+    and earlier outputs of the filter command (``*_filtered.csv``).
+
+    Parameters
+    ----------
+    folder : path-like
+
+    Returns
+    -------
+    list of Path
+
+    Raises
+    ------
+    UserError
+        The folder does not exist or holds no recordings.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise file_error(folder, "no such folder")
+    found = sorted(
+        p for p in folder.iterdir()
+        if p.is_file() and not p.name.startswith(".")
+        and p.suffix.lower() in RECORDING_SUFFIXES
+        and not p.name.lower().endswith(FILTERED_SUFFIX)
+    )
+    if not found:
+        raise file_error(folder, "folder with no recordings (no " + ", ".join(
+            "*" + s for s in RECORDING_SUFFIXES) + " files)")
+    return found
+
+
+__all__ = [
+    "FORMATS", "FORMAT_KINECT_SDK", "FORMAT_NTU", "FORMAT_PROJECT_CSV", "Recording", "UserError",
+    "detect_format", "list_recordings", "read_recording", "read_table_csv", "write_recording_csv",
+    "write_table_csv", "FILTERED_SUFFIX", "RECORDING_SUFFIXES",
+]

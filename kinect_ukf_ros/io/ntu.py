@@ -1,0 +1,143 @@
+"""Reader of NTU RGB+D ``.skeleton`` files (Kinect v2 captures of the NTU dataset).
+
+Layout (whitespace separated)::
+
+    <frame count>
+    then per frame:
+      <body count>
+      then per body:
+        <tracking id> <clipped edges> <hand-left conf.> <hand-left state> <hand-right conf.>
+            <hand-right state> <restricted> <lean x> <lean y> <body tracking state>
+        25
+        then 25 joint lines:
+          x y z depthX depthY colorX colorY orientationW orientationX orientationY orientationZ trackingState
+
+There are no timestamps: frames are taken at 30 Hz (``time_s = frame_index / 30``).
+Orientations are kept, as (w, x, y, z) quaternions.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..core.skeleton import FRAME_RATE_HZ, N_JOINTS, Body, Frame
+from ._common import check_joints, file_error, short, split_lines, to_float_matrix
+from .recording import FORMAT_NTU, Recording
+
+#: Values on a body-information line and on a joint line.
+N_BODY_VALUES = 10
+N_JOINT_VALUES = 12
+JOINT_VALUE_NAMES = ("x", "y", "z", "depthX", "depthY", "colorX", "colorY",
+                     "orientationW", "orientationX", "orientationY", "orientationZ", "trackingState")
+#: Most bodies a Kinect v2 tracks at once (a larger count means a garbled file).
+MAX_BODIES = 6
+
+
+def looks_like(first_line: str) -> bool:
+    """Whether a first line looks like an NTU frame count (one non-negative integer)."""
+    tokens = first_line.split()
+    return len(tokens) == 1 and tokens[0].isdigit()
+
+
+def _int(path: Path, token_line: tuple[int, str], what: str, limit: int | None = None) -> int:
+    number, line = token_line
+    tokens = line.split()
+    if len(tokens) != 1 or not tokens[0].isdigit():
+        raise file_error(path, f"expected the {what} (one integer), found {short(line.strip())}", number)
+    value = int(tokens[0])
+    if limit is not None and value > limit:
+        raise file_error(path, f"{what} {value} is more than {limit}", number)
+    return value
+
+
+def parse(path: Path | str, text: str) -> Recording:
+    """Parse the text of an NTU RGB+D ``.skeleton`` file.
+
+    Parameters
+    ----------
+    path : path-like
+        The file's name, for the recording and for messages.
+    text : str
+        The file's content.
+
+    Returns
+    -------
+    Recording
+        One frame per declared frame, at 30 Hz from t = 0; each body keeps its tracking
+        id, positions (m), states and orientations (w, x, y, z).
+
+    Raises
+    ------
+    UserError
+        Truncated file, wrong value counts, non-numeric values, bad states, NaN with a
+        state not 0, or content after the last frame; the message names file and line.
+    """
+    path = Path(path)
+    entries = [(n, ln) for n, ln in enumerate(split_lines(text), start=1) if ln.strip()]
+    if not entries:
+        raise file_error(path, "empty file")
+    end_line = entries[-1][0] + 1
+    n_entries = len(entries)
+
+    def need(k: int, what: str) -> tuple[int, str]:
+        if k >= n_entries:
+            raise file_error(path, f"file ends early: expected {what}", end_line)
+        return entries[k]
+
+    n_frames = _int(path, entries[0], "frame count")
+    if n_frames == 0:
+        raise file_error(path, "no frames (frame count 0)", entries[0][0])
+    k = 1
+    # Per body: (frame index, tracking id, index of its first joint entry).
+    bodies: list[tuple[int, int, int]] = []
+    for f in range(n_frames):
+        n_bodies = _int(path, need(k, f"the body count of frame {f + 1} of {n_frames}"),
+                        "body count", MAX_BODIES)
+        k += 1
+        for b in range(n_bodies):
+            number, line = need(k, f"body {b + 1} of frame {f + 1}")
+            tokens = line.split()
+            if len(tokens) != N_BODY_VALUES:
+                raise file_error(path, f"wrong column count: body line has {len(tokens)} values, "
+                                       f"expected {N_BODY_VALUES} (tracking id first)", number)
+            try:
+                tracking_id = int(tokens[0])
+            except ValueError:
+                raise file_error(path, f"tracking id {short(tokens[0])} is not an integer", number) from None
+            k += 1
+            n_joints = _int(path, need(k, f"the joint count of body {b + 1} of frame {f + 1}"), "joint count")
+            if n_joints != N_JOINTS:
+                raise file_error(path, f"joint count {n_joints}, expected {N_JOINTS} (Kinect v2)", entries[k][0])
+            k += 1
+            if k + N_JOINTS > n_entries:
+                raise file_error(path, f"file ends early: expected {N_JOINTS} joint lines "
+                                       f"of body {b + 1} of frame {f + 1}", end_line)
+            bodies.append((f, tracking_id, k))
+            k += N_JOINTS
+    if k < n_entries:
+        raise file_error(path, f"unexpected content after the last of {n_frames} frames", entries[k][0])
+
+    # All joint lines at once.
+    joint_entries = [entries[start + j] for _, _, start in bodies for j in range(N_JOINTS)]
+    tokens = [ln.split() for _, ln in joint_entries]
+    for (number, _), toks in zip(joint_entries, tokens):
+        if len(toks) != N_JOINT_VALUES:
+            raise file_error(path, f"wrong column count: joint line has {len(toks)} values, "
+                                   f"expected {N_JOINT_VALUES}", number)
+    numbers = [n for n, _ in joint_entries]
+    values = to_float_matrix(path, tokens, numbers, JOINT_VALUE_NAMES).reshape(-1, N_JOINTS, N_JOINT_VALUES)
+    lines = np.asarray(numbers, dtype=np.int64).reshape(-1, N_JOINTS)
+    positions_m = np.ascontiguousarray(values[:, :, 0:3])
+    orientations = np.ascontiguousarray(values[:, :, 7:11])
+    states = check_joints(path, lines, positions_m, values[:, :, 11])
+
+    frames = [Frame(time_s=f / FRAME_RATE_HZ, bodies=[]) for f in range(n_frames)]
+    for i, (f, tracking_id, _) in enumerate(bodies):
+        frame = frames[f]
+        if any(b.tracking_id == tracking_id for b in frame.bodies):
+            raise file_error(path, f"tracking id {tracking_id} appears twice in frame {f + 1}",
+                             int(lines[i, 0]) - 2)
+        frame.bodies.append(Body(tracking_id, positions_m[i], states[i], orientations[i]))
+    return Recording(path=path, format=FORMAT_NTU, frames=frames)
+
