@@ -34,16 +34,21 @@ JOINT_VALUE_NAMES = ("x", "y", "z", "depthX", "depthY", "colorX", "colorY",
 MAX_BODIES = 6
 
 
+def _is_count(token: str) -> bool:
+    """A non-negative integer of plain ASCII digits, short enough for ``int``."""
+    return 0 < len(token) <= 18 and token.isascii() and token.isdigit()
+
+
 def looks_like(first_line: str) -> bool:
     """Whether a first line looks like an NTU frame count (one non-negative integer)."""
     tokens = first_line.split()
-    return len(tokens) == 1 and tokens[0].isdigit()
+    return len(tokens) == 1 and _is_count(tokens[0])
 
 
 def _int(path: Path, token_line: tuple[int, str], what: str, limit: int | None = None) -> int:
     number, line = token_line
     tokens = line.split()
-    if len(tokens) != 1 or not tokens[0].isdigit():
+    if len(tokens) != 1 or not _is_count(tokens[0]):
         raise file_error(path, f"expected the {what} (one integer), found {short(line.strip())}", number)
     value = int(tokens[0])
     if limit is not None and value > limit:
