@@ -1,0 +1,160 @@
+# Exercise profiles of the kinematic UKF.
+#
+# Values are the paper's, Goulao, "Kinematic Data Filtering with Unscented Kalman Filter",
+# Appendix A.4: Table 1 (observation covariance), Table 2 (lower-body state covariance),
+# Table 3 (upper-body state covariance). All are PER-FRAME variances at 30 Hz of the state
+# components in SI units (m, m/s, rad, rad/s, m); when frames are missing (a timestamp gap of
+# k frames) the filter uses k * Q. Q and R are diagonal; P0 = 100 * Q.
+#
+# Table 1 gives the observation covariance for the upper body only. This project uses the same
+# value for the lower body (the paper states the observation covariance "was set equal for the
+# positions of every joint").
+#
+# Keys not in the paper (this project's additions, documented in the README):
+#   inferred_variance_scale  R multiplier for joints the SDK reports as inferred (state 1).
+#   calibration_frames       frames averaged for the link lengths (paper: the first 30 = 1 s).
+#   initial_posture          'standing' (2MS, US) or 'seated' (30SCS, 8FUAG), as in the paper.
+#   reinit_after_s           a body unseen for longer than this re-initialises on its return.
+#
+# A site can add a profile here (a new top-level key under `profiles`) without code changes.
+profiles:
+  2MS:
+    description: 2-minute step test (Senior Fitness Test)
+    initial_posture: standing
+    observation_variance_m2: 1.0e-4
+    inferred_variance_scale: 10.0
+    calibration_frames: 30
+    reinit_after_s: 0.5
+    lower:
+      root_position: 1.0e-6
+      root_velocity: 1.0e-4
+      root_angle: 1.0e-6
+      root_angular_velocity: 1.0e-4
+      hip_angle: 1.0e-6
+      hip_angular_velocity: 1.0e-1
+      knee_angle: 1.0e-6
+      knee_angular_velocity: 1.0e-1
+      ankle_angle: 1.0e-6
+      ankle_angular_velocity: 1.0e-4
+      link_length: 1.0e-9
+    upper:
+      root_position: 1.0e-8
+      root_velocity: 1.0e-6
+      root_angle: 1.0e-8
+      root_angular_velocity: 1.0e-6
+      spine_angle: 1.0e-8
+      spine_angular_velocity: 1.0e-6
+      neck_angle: 1.0e-8
+      neck_angular_velocity: 1.0e-6
+      shoulder_center_angle: 1.0e-8
+      shoulder_center_angular_velocity: 1.0e-6
+      shoulder_angle: 1.0e-8
+      shoulder_angular_velocity: 1.0e-5
+      elbow_angle: 1.0e-8
+      elbow_angular_velocity: 1.0e-5
+      link_length: 1.0e-11
+  30SCS:
+    description: 30-second chair stand test (Senior Fitness Test)
+    initial_posture: seated
+    observation_variance_m2: 1.0e-4
+    inferred_variance_scale: 10.0
+    calibration_frames: 30
+    reinit_after_s: 0.5
+    lower:
+      root_position: 1.0e-6
+      root_velocity: 1.0e-3
+      root_angle: 1.0e-6
+      root_angular_velocity: 1.0e-3
+      hip_angle: 1.0e-6
+      hip_angular_velocity: 1.0e-3
+      knee_angle: 1.0e-6
+      knee_angular_velocity: 1.0e-2
+      ankle_angle: 1.0e-6
+      ankle_angular_velocity: 1.0e-4
+      link_length: 1.0e-9
+    upper:
+      root_position: 1.0e-7
+      root_velocity: 1.0e-4
+      root_angle: 1.0e-7
+      root_angular_velocity: 1.0e-5
+      spine_angle: 1.0e-7
+      spine_angular_velocity: 1.0e-5
+      neck_angle: 1.0e-7
+      neck_angular_velocity: 1.0e-5
+      shoulder_center_angle: 1.0e-7
+      shoulder_center_angular_velocity: 1.0e-5
+      shoulder_angle: 1.0e-7
+      shoulder_angular_velocity: 1.0e-5
+      elbow_angle: 1.0e-7
+      elbow_angular_velocity: 1.0e-4
+      link_length: 1.0e-10
+  8FUAG:
+    description: 8-foot up-and-go test (Senior Fitness Test)
+    initial_posture: seated
+    observation_variance_m2: 1.0e-3
+    inferred_variance_scale: 10.0
+    calibration_frames: 30
+    reinit_after_s: 0.5
+    lower:
+      root_position: 1.0e-6
+      root_velocity: 1.0e-2
+      root_angle: 1.0e-6
+      root_angular_velocity: 1.0e-2
+      hip_angle: 1.0e-6
+      hip_angular_velocity: 1.0e-3
+      knee_angle: 1.0e-6
+      knee_angular_velocity: 1.0e-1
+      ankle_angle: 1.0e-6
+      ankle_angular_velocity: 1.0e-1
+      link_length: 1.0e-9
+    upper:
+      root_position: 1.0e-7
+      root_velocity: 1.0e-3
+      root_angle: 1.0e-7
+      root_angular_velocity: 1.0e-3
+      spine_angle: 1.0e-7
+      spine_angular_velocity: 1.0e-4
+      neck_angle: 1.0e-7
+      neck_angular_velocity: 1.0e-4
+      shoulder_center_angle: 1.0e-7
+      shoulder_center_angular_velocity: 1.0e-4
+      shoulder_angle: 1.0e-7
+      shoulder_angular_velocity: 1.0e-4
+      elbow_angle: 1.0e-7
+      elbow_angular_velocity: 1.0e-4
+      link_length: 1.0e-10
+  US:
+    description: unipedal stance (static balance; not part of the Senior Fitness Test)
+    initial_posture: standing
+    observation_variance_m2: 1.0e-4
+    inferred_variance_scale: 10.0
+    calibration_frames: 30
+    reinit_after_s: 0.5
+    lower:
+      root_position: 1.0e-8
+      root_velocity: 1.0e-6
+      root_angle: 1.0e-8
+      root_angular_velocity: 1.0e-6
+      hip_angle: 1.0e-8
+      hip_angular_velocity: 1.0e-6
+      knee_angle: 1.0e-8
+      knee_angular_velocity: 1.0e-5
+      ankle_angle: 1.0e-8
+      ankle_angular_velocity: 1.0e-5
+      link_length: 1.0e-11
+    upper:
+      root_position: 1.0e-8
+      root_velocity: 1.0e-6
+      root_angle: 1.0e-8
+      root_angular_velocity: 1.0e-6
+      spine_angle: 1.0e-8
+      spine_angular_velocity: 1.0e-6
+      neck_angle: 1.0e-8
+      neck_angular_velocity: 1.0e-6
+      shoulder_center_angle: 1.0e-8
+      shoulder_center_angular_velocity: 1.0e-6
+      shoulder_angle: 1.0e-8
+      shoulder_angular_velocity: 1.0e-5
+      elbow_angle: 1.0e-8
+      elbow_angular_velocity: 1.0e-4
+      link_length: 1.0e-11

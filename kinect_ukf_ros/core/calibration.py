@@ -1,0 +1,150 @@
+"""Calibration from the first frames, and the generic initial postures.
+
+As in the paper, link lengths are the average over the first ``calibration_frames``
+frames (1 s at 30 Hz) of the observed joint distances, over frames where both joints of
+the link are *tracked* (state 2). A link never tracked in the window falls back to
+frames where both joints are at least inferred, then to a generic adult length
+(``DEFAULT_LENGTHS_M``); the fallback used is recorded.
+
+The lower chain's root-to-hip links have no DOF: their direction in the pelvis frame is
+calibrated with the lengths. In each calibration frame the pelvis frame is taken as the
+rotation about the camera's vertical axis that turns +X onto the horizontal projection
+of the hip line (hip_left -> hip_right); the root-to-hip vectors are expressed in that
+frame and averaged, and the unit vector of the mean is the link direction. The same yaw
+(from the hips for the lower chain, from the shoulders for the upper chain; circular
+mean over the window) initialises the root's rotation DOF, so a person who does not
+face the sensor squarely starts close to their real heading. Everything else starts at
+the generic posture of the profile: standing (all angles 0) or seated (hips and knees
+flexed 90 degrees), zero velocities, root at the first observed spine_base.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .chains import Chain
+from .skeleton import JOINT_INDEX, TrackingState
+
+#: Generic adult link lengths (m), used only for links never observed during calibration.
+DEFAULT_LENGTHS_M = {
+    "length_spine_base_hip_right": 0.085, "length_spine_base_hip_left": 0.085,
+    "length_hip_right_knee_right": 0.40, "length_hip_left_knee_left": 0.40,
+    "length_knee_right_ankle_right": 0.38, "length_knee_left_ankle_left": 0.38,
+    "length_ankle_right_foot_right": 0.10, "length_ankle_left_foot_left": 0.10,
+    "length_spine_base_spine_mid": 0.30, "length_spine_mid_spine_shoulder": 0.22,
+    "length_spine_shoulder_shoulder_left": 0.17, "length_spine_shoulder_shoulder_right": 0.17,
+    "length_shoulder_left_elbow_left": 0.26, "length_shoulder_right_elbow_right": 0.26,
+    "length_elbow_left_wrist_left": 0.24, "length_elbow_right_wrist_right": 0.24,
+    "length_spine_shoulder_neck": 0.07, "length_neck_head": 0.14,
+}
+
+#: The joints whose left->right line gives each chain's heading.
+HEADING_JOINTS = {"lower": ("hip_left", "hip_right"), "upper": ("shoulder_left", "shoulder_right")}
+
+
+@dataclass
+class Calibration:
+    """What a chain learns from its calibration window.
+
+    Attributes
+    ----------
+    lengths_m : ndarray, shape (n_links,)
+    directions : ndarray, shape (n_links, 3)
+        Unit link directions at zero angles, calibrated ones filled in.
+    yaw_rad : float
+        Heading of the person about the camera's vertical axis (0 = facing the sensor).
+    root_position_m : ndarray, shape (3,)
+        First observed spine_base.
+    sources : dict
+        Per link: ``"tracked"``, ``"inferred"`` or ``"default"``.
+    """
+
+    lengths_m: np.ndarray
+    directions: np.ndarray
+    yaw_rad: float
+    root_position_m: np.ndarray
+    sources: dict
+
+
+def _ok(positions: np.ndarray, states: np.ndarray, j: int, min_state: int) -> np.ndarray:
+    return (states[:, j] >= min_state) & np.isfinite(positions[:, j]).all(axis=1)
+
+
+def yaw_from_line(left_m: np.ndarray, right_m: np.ndarray) -> np.ndarray:
+    """Heading (rad) with ``Ry(yaw) @ [1, 0, 0]`` along the horizontal left->right line. Shape (...,)."""
+    d = right_m - left_m
+    return np.arctan2(-d[..., 2], d[..., 0])
+
+
+def rot_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def calibrate(chain: Chain, positions_m: np.ndarray, states: np.ndarray) -> Calibration:
+    """Calibrate ``chain`` on a window of frames.
+
+    Parameters
+    ----------
+    positions_m : ndarray, shape (N, 25, 3)
+    states : ndarray, shape (N, 25)
+        The calibration window (at least one frame with a usable spine_base).
+    """
+    positions_m = np.asarray(positions_m, dtype=float)
+    states = np.asarray(states)
+    lengths = np.empty(len(chain.links))
+    sources = {}
+    for i, link in enumerate(chain.links):
+        p, c = JOINT_INDEX[link.parent_joint], JOINT_INDEX[link.child_joint]
+        for source, min_state in (("tracked", TrackingState.TRACKED), ("inferred", TrackingState.INFERRED)):
+            ok = _ok(positions_m, states, p, min_state) & _ok(positions_m, states, c, min_state)
+            if ok.any():
+                lengths[i] = np.linalg.norm(positions_m[ok, c] - positions_m[ok, p], axis=1).mean()
+                sources[link.name] = source
+                break
+        else:
+            lengths[i] = DEFAULT_LENGTHS_M[link.name]
+            sources[link.name] = "default"
+
+    jl, jr = (JOINT_INDEX[j] for j in HEADING_JOINTS[chain.name])
+    ok = _ok(positions_m, states, jl, TrackingState.INFERRED) & _ok(positions_m, states, jr, TrackingState.INFERRED)
+    yaws = yaw_from_line(positions_m[ok, jl], positions_m[ok, jr]) if ok.any() else np.zeros(0)
+    yaw = float(np.arctan2(np.sin(yaws).mean(), np.cos(yaws).mean())) if yaws.size else 0.0
+
+    root = JOINT_INDEX["spine_base"]
+    root_ok = _ok(positions_m, states, root, TrackingState.INFERRED)
+    if not root_ok.any():
+        raise ValueError("calibration window has no usable spine_base")
+    root_position = positions_m[np.argmax(root_ok), root].copy()
+
+    directions = chain.default_directions()
+    for i in np.flatnonzero(chain.fixed_link_mask):
+        link = chain.links[i]
+        c = JOINT_INDEX[link.child_joint]
+        both = ok & root_ok & _ok(positions_m, states, c, TrackingState.INFERRED)
+        default = np.array([1.0, 0.0, 0.0]) if link.child_joint.endswith("right") else np.array([-1.0, 0.0, 0.0])
+        if both.any():
+            vecs = positions_m[both, c] - positions_m[both, root]
+            frame_yaws = yaw_from_line(positions_m[both, jl], positions_m[both, jr])
+            local = np.stack([rot_y(a).T @ v for a, v in zip(frame_yaws, vecs)])
+            mean = local.mean(axis=0)
+            norm = np.linalg.norm(mean)
+            directions[i] = mean / norm if norm > 1e-9 else default
+        else:
+            directions[i] = default
+    return Calibration(lengths, directions, yaw, root_position, sources)
+
+
+def initial_state(chain: Chain, calibration: Calibration, posture: str) -> np.ndarray:
+    """The generic initial state (n,) for ``posture`` ('standing' or 'seated')."""
+    angles = np.zeros(len(chain.dof_names))
+    names = {n: i for i, n in enumerate(chain.dof_names)}
+    root_rotation = f"{chain.blocks[0].name}_rotation"
+    angles[names[root_rotation]] = calibration.yaw_rad
+    if posture == "seated":
+        for dof in ("hip_left_flexion", "hip_right_flexion", "knee_left_flexion", "knee_right_flexion"):
+            if dof in names:
+                angles[names[dof]] = np.pi / 2
+    return chain.make_state(calibration.root_position_m, np.zeros(3), angles, np.zeros_like(angles),
+                            calibration.lengths_m)

@@ -1,0 +1,294 @@
+"""One chain's filter: calibrate, initialise, then one UKF step per frame.
+
+The same object serves a live node (one ``push`` per message) and an offline run (a
+loop over the recording, then ``flush``), so the two give the same numbers.
+
+Frame handling
+--------------
+* Frames before the body's spine_base has been usable once are ignored (nothing to
+  anchor the root): both chains start on the same frame.
+* The first ``calibration_frames`` frames after that are buffered; when the window is
+  full the chain is calibrated (``calibration.py``) and all buffered frames are filtered
+  at once, so their results come out together. ``flush`` does the same for a recording
+  shorter than the window.
+* Each frame: predict over the elapsed time ``dt`` (F with ``dt``; Q scaled by the
+  elapsed frame count ``k = max(1, round(dt * 30))``, the profile's tables being per
+  frame), then update with the usable joints: tracked joints with variance
+  ``observation_variance_m2``, inferred ones with that times
+  ``inferred_variance_scale``, not-tracked (or non-finite) joints left out, so the
+  observation vector shrinks. A frame with no usable joint of the chain is predict-only.
+* A frame whose stamp is not after the previous one is dropped and counted.
+* When the body has not been seen for longer than ``reinit_after_s``, its next
+  observation re-initialises the state (generic posture at the new root position, P0),
+  keeping the calibrated lengths; counted in ``reinits``.
+* If an update yields a non-finite state, it is discarded (the prior is kept) and
+  counted in ``rejected_updates``: no NaN or Inf ever leaves the filter.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .calibration import Calibration, calibrate, initial_state
+from .chains import Chain, get_chain
+from .kinematics import forward_kinematics
+from .profiles import Profile, get_profile
+from .skeleton import FRAME_PERIOD_S, JOINT_INDEX, TrackingState
+from .ukf import BatchedUKF, FilterpyUKF
+
+ROOT = JOINT_INDEX["spine_base"]
+
+
+@dataclass
+class StepResult:
+    """One chain's estimate at one frame.
+
+    Attributes
+    ----------
+    chain : str
+    time_s : float
+    positions_m : ndarray, shape (n_obs, 3)
+        Filtered joint positions H(x), in ``Chain.joint_names`` order.
+    angles_rad, velocities_rad_s : ndarray, shape (n_dof,)
+        In ``Chain.dof_names`` order.
+    lengths_m : ndarray, shape (n_links,)
+    root_velocity_m_s : ndarray, shape (3,)
+    nis : float
+        Normalised innovation squared ``y^T S^-1 y`` (0.0 for a predict-only step).
+    n_observed : int
+        Joints used in the update.
+    predict_only : bool
+    repairs, reinits, dropped, rejected_updates : int
+        Cumulative counts since the last reset.
+    profile : str
+    """
+
+    chain: str
+    time_s: float
+    positions_m: np.ndarray
+    angles_rad: np.ndarray
+    velocities_rad_s: np.ndarray
+    lengths_m: np.ndarray
+    root_velocity_m_s: np.ndarray
+    nis: float
+    n_observed: int
+    predict_only: bool
+    repairs: int = 0
+    reinits: int = 0
+    dropped: int = 0
+    rejected_updates: int = 0
+    profile: str = ""
+
+
+@dataclass
+class _Counters:
+    reinits: int = 0
+    dropped: int = 0
+    rejected_updates: int = 0
+    ignored: int = 0
+
+
+class ChainFilter:
+    """Kinematic UKF of one chain.
+
+    Parameters
+    ----------
+    chain : str or Chain
+        ``"lower"`` or ``"upper"``.
+    profile : str, dict or Profile
+        Exercise profile (name looked up in config/profiles.yaml).
+    calibration_frames : int, optional
+        Overrides the profile's calibration window.
+    engine : {'fast', 'filterpy'}
+        The batched UKF (default) or the stock-filterpy reference path.
+    """
+
+    def __init__(self, chain: str | Chain, profile: str | dict | Profile, calibration_frames: int | None = None,
+                 engine: str = "fast") -> None:
+        self.chain = get_chain(chain) if isinstance(chain, str) else chain
+        self.profile = get_profile(profile)
+        if engine not in ("fast", "filterpy"):
+            raise ValueError(f"unknown engine {engine!r}: expected 'fast' or 'filterpy'")
+        self.engine = engine
+        self._calibration_frames_override = calibration_frames
+        self.reset()
+
+    # -- public API ---------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the person: the next frames calibrate again."""
+        self._buffer: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self.ukf = None
+        self.calibration: Calibration | None = None
+        self._last_time: float | None = None
+        self._last_seen: float | None = None
+        self.counters = _Counters()
+        self._set_noise()
+
+    def set_profile(self, profile: str | dict | Profile) -> None:
+        """Switch the exercise profile from the next frame on, keeping the state."""
+        self.profile = get_profile(profile)
+        self._set_noise()
+
+    @property
+    def calibrated(self) -> bool:
+        return self.ukf is not None
+
+    @property
+    def calibration_frames(self) -> int:
+        return self._calibration_frames_override or self.profile.calibration_frames
+
+    def push(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> list[StepResult]:
+        """Feed one frame of the followed body (25 joints; absent body: all states 0).
+
+        Returns the results now available: none while calibrating, all buffered frames
+        when calibration completes, one per frame afterwards (none for a dropped frame).
+        """
+        positions_m = np.asarray(positions_m, dtype=float).reshape(-1, 3)
+        states = np.asarray(states).reshape(-1)
+        if self.ukf is None:
+            if not self._buffer and not self._usable_root(positions_m, states):
+                self.counters.ignored += 1
+                return []
+            if self._buffer and time_s <= self._buffer[-1][0]:
+                self.counters.dropped += 1
+                return []
+            self._buffer.append((float(time_s), positions_m.copy(), states.copy()))
+            if len(self._buffer) < self.calibration_frames:
+                return []
+            return self._start()
+        result = self._step(float(time_s), positions_m, states)
+        return [] if result is None else [result]
+
+    def flush(self) -> list[StepResult]:
+        """End of input: filter a calibration window that never filled."""
+        return self._start() if self.ukf is None and self._buffer else []
+
+    # -- internals ----------------------------------------------------------------------
+    @staticmethod
+    def _usable_root(positions_m: np.ndarray, states: np.ndarray) -> bool:
+        return bool(states[ROOT] > TrackingState.NOT_TRACKED and np.isfinite(positions_m[ROOT]).all())
+
+    def _set_noise(self) -> None:
+        self._q = self.profile.process_variance(self.chain)
+        self._r_tracked = self.profile.observation_variance_m2
+        self._r_inferred = self.profile.observation_variance_m2 * self.profile.inferred_variance_scale
+
+    def _start(self) -> list[StepResult]:
+        buf = self._buffer
+        self._buffer = []
+        pos = np.stack([b[1] for b in buf])
+        st = np.stack([b[2] for b in buf])
+        self.calibration = calibrate(self.chain, pos, st)
+        self._directions = self.calibration.directions
+        self._new_ukf(initial_state(self.chain, self.calibration, self.profile.initial_posture))
+        out = []
+        for t, p, s in buf:
+            r = self._step(t, p, s)
+            if r is not None:
+                out.append(r)
+        return out
+
+    def _new_ukf(self, x0: np.ndarray) -> None:
+        P0 = np.diag(100.0 * self._q)
+        repairs = self.ukf.repairs if self.ukf is not None else 0
+        self.ukf = BatchedUKF(x0, P0) if self.engine == "fast" else FilterpyUKF(x0, P0)
+        self.ukf.sqrt.count = repairs
+
+    def _transition(self, dt: float) -> np.ndarray:
+        F = np.eye(self.chain.n)
+        F[np.arange(3), np.arange(3, 6)] = dt
+        F[self.chain.angle_idx, self.chain.vel_idx] = dt
+        return F
+
+    def _reinit(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
+        x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)
+        x0[0:3] = positions_m[ROOT]
+        self._new_ukf(x0)
+        self.counters.reinits += 1
+
+    def _step(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> StepResult | None:
+        chain = self.chain
+        if self._last_time is None:
+            dt = FRAME_PERIOD_S
+        else:
+            dt = time_s - self._last_time
+            if dt <= 0.0:
+                self.counters.dropped += 1
+                return None
+        obs_pos = positions_m[chain.joint_indices]
+        obs_state = states[chain.joint_indices]
+        mask = (obs_state > TrackingState.NOT_TRACKED) & np.isfinite(obs_pos).all(axis=1)
+        if mask.any() and self._last_seen is not None and time_s - self._last_seen > self.profile.reinit_after_s \
+                and self._usable_root(positions_m, states):
+            self._reinit(time_s, positions_m, states)
+        self._last_time = time_s
+
+        k = max(1, int(round(dt / FRAME_PERIOD_S)))
+        self.ukf.predict(self._transition(dt), np.diag(k * self._q))
+        nis = 0.0
+        n_obs = int(mask.sum())
+        if n_obs:
+            self._last_seen = time_s
+            z = obs_pos[mask].ravel()
+            r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred, self._r_tracked)
+            R = np.diag(np.repeat(r, 3))
+            x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
+            directions = self._directions
+            if self.engine == "fast":
+                nis = self.ukf.update(
+                    z, R, lambda sig: forward_kinematics(chain, sig, directions)[:, mask].reshape(len(sig), -1))
+            else:
+                nis = self.ukf.update(z, R, lambda x: forward_kinematics(chain, x, directions)[mask].ravel())
+            if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
+                self._restore(x_prior, P_prior)
+                self.counters.rejected_updates += 1
+                nis, n_obs = 0.0, 0
+        return self._result(time_s, nis, n_obs)
+
+    def _restore(self, x: np.ndarray, P: np.ndarray) -> None:
+        if self.engine == "fast":
+            self.ukf.x, self.ukf.P = x, P
+        else:
+            self.ukf.ukf.x, self.ukf.ukf.P = x, P
+
+    def _result(self, time_s: float, nis: float, n_obs: int) -> StepResult:
+        x = np.array(self.ukf.x)
+        chain = self.chain
+        return StepResult(
+            chain=chain.name,
+            time_s=time_s,
+            positions_m=forward_kinematics(chain, x, self._directions),
+            angles_rad=x[chain.angle_idx],
+            velocities_rad_s=x[chain.vel_idx],
+            lengths_m=x[chain.length_idx],
+            root_velocity_m_s=x[3:6],
+            nis=float(nis),
+            n_observed=n_obs,
+            predict_only=n_obs == 0,
+            repairs=self.ukf.repairs,
+            reinits=self.counters.reinits,
+            dropped=self.counters.dropped,
+            rejected_updates=self.counters.rejected_updates,
+            profile=self.profile.name,
+        )
+
+
+def filter_chain(chain: str, profile, times_s: np.ndarray, positions_m: np.ndarray, states: np.ndarray,
+                 engine: str = "fast", calibration_frames: int | None = None, progress=None) -> list[StepResult]:
+    """Run one chain over a whole recording (N frames of the followed body).
+
+    ``progress``, if given, is called with the number of frames consumed so far
+    (about every 100 frames and at the end).
+    """
+    f = ChainFilter(chain, profile, calibration_frames=calibration_frames, engine=engine)
+    out: list[StepResult] = []
+    n = len(times_s)
+    for i in range(n):
+        out.extend(f.push(float(times_s[i]), positions_m[i], states[i]))
+        if progress is not None and (i + 1) % 100 == 0:
+            progress(i + 1)
+    out.extend(f.flush())
+    if progress is not None:
+        progress(n)
+    return out

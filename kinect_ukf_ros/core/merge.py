@@ -1,0 +1,138 @@
+"""Merging the two chains' estimates of one frame into one skeleton.
+
+The paper leaves the two roots unreconciled and suggests averaging them; this module
+does that: the merged root is the mean of the two chains' spine_base estimates, and
+each chain's joints are translated by (merged root - its own root), so every link
+keeps its filtered length and direction. Angles, angular velocities and lengths are
+each chain's own. A missing chain (``None``) leaves its part out; ``row()`` fills
+its columns with NaN (offline output always has both).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .chain_filter import StepResult
+from .chains import CHAIN_NAMES, CHAINS
+from .skeleton import JOINT_NAMES
+
+#: Every joint either chain models, in Kinect JointType order (19 joints).
+MODELLED_JOINTS: tuple[str, ...] = tuple(
+    j for j in JOINT_NAMES if any(j in CHAINS[c].joint_names for c in CHAIN_NAMES)
+)
+
+
+@dataclass
+class MergedStep:
+    """The merged estimate of one frame.
+
+    Attributes
+    ----------
+    time_s : float
+    chains : tuple of str
+        Chains present.
+    joint_names : tuple of str
+        Joints present, in ``MODELLED_JOINTS`` order.
+    positions_m : ndarray, shape (n_joints, 3)
+    dof_names : tuple of str
+    angles_rad, velocities_rad_s : ndarray, shape (n_dof,)
+    link_names : tuple of str
+    lengths_m : ndarray, shape (n_links,)
+    root_velocity_m_s : ndarray, shape (3,)
+        Mean of the chains' root velocities.
+    nis : dict
+        ``{chain: nis}`` of the chains present.
+    results : dict
+        ``{chain: StepResult}``.
+    """
+
+    time_s: float
+    chains: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    positions_m: np.ndarray
+    dof_names: tuple[str, ...]
+    angles_rad: np.ndarray
+    velocities_rad_s: np.ndarray
+    link_names: tuple[str, ...]
+    lengths_m: np.ndarray
+    root_velocity_m_s: np.ndarray
+    nis: dict
+    results: dict
+
+    def row(self) -> np.ndarray:
+        """Values in ``output_columns()`` order (NaN for a missing chain's columns)."""
+        cols = _column_index()
+        out = np.full(len(cols), np.nan)
+        out[0] = self.time_s
+        for j, name in enumerate(self.joint_names):
+            i = cols[f"{name}_x"]
+            out[i:i + 3] = self.positions_m[j]
+        for d, name in enumerate(self.dof_names):
+            out[cols[name]] = self.angles_rad[d]
+            out[cols[f"{name}_vel"]] = self.velocities_rad_s[d]
+        i = cols["spine_base_vx"]
+        out[i:i + 3] = self.root_velocity_m_s
+        for k, name in enumerate(self.link_names):
+            out[cols[name]] = self.lengths_m[k]
+        for c in self.chains:
+            r = self.results[c]
+            out[cols[f"nis_{c}"]] = r.nis
+            out[cols[f"observed_{c}"]] = r.n_observed
+        return out
+
+
+@lru_cache(maxsize=1)
+def output_columns() -> tuple[str, ...]:
+    """Columns of the merged output: time; ``<joint>_x/_y/_z`` (m) of the modelled joints;
+    ``<dof>`` (rad) and ``<dof>_vel`` (rad/s) of both chains (lower first);
+    ``spine_base_vx/_vy/_vz`` (m/s); ``length_<parent>_<child>`` (m); ``nis_<chain>``;
+    ``observed_<chain>`` (joints used in the update)."""
+    cols = ["time"]
+    for j in MODELLED_JOINTS:
+        cols += [f"{j}_x", f"{j}_y", f"{j}_z"]
+    for c in CHAIN_NAMES:
+        for d in CHAINS[c].dof_names:
+            cols += [d, f"{d}_vel"]
+    cols += ["spine_base_vx", "spine_base_vy", "spine_base_vz"]
+    for c in CHAIN_NAMES:
+        cols += list(CHAINS[c].link_names)
+    cols += [f"nis_{c}" for c in CHAIN_NAMES]
+    cols += [f"observed_{c}" for c in CHAIN_NAMES]
+    return tuple(cols)
+
+
+@lru_cache(maxsize=1)
+def _column_index() -> dict[str, int]:
+    return {c: i for i, c in enumerate(output_columns())}
+
+
+def merge_step(lower: StepResult | None, upper: StepResult | None) -> MergedStep:
+    """Merge the two chains' results of one frame (either may be None, not both)."""
+    results = {c: r for c, r in (("lower", lower), ("upper", upper)) if r is not None}
+    if not results:
+        raise ValueError("merge_step needs at least one chain's result")
+    chains = tuple(results)
+    root = np.mean([r.positions_m[0] for r in results.values()], axis=0)
+    pos: dict[str, np.ndarray] = {}
+    for c, r in results.items():
+        shifted = r.positions_m + (root - r.positions_m[0])
+        for name, p in zip(CHAINS[c].joint_names, shifted):
+            pos.setdefault(name, p)
+    pos["spine_base"] = root
+    joint_names = tuple(j for j in MODELLED_JOINTS if j in pos)
+    return MergedStep(
+        time_s=next(iter(results.values())).time_s,
+        chains=chains,
+        joint_names=joint_names,
+        positions_m=np.array([pos[j] for j in joint_names]),
+        dof_names=tuple(d for c in chains for d in CHAINS[c].dof_names),
+        angles_rad=np.concatenate([results[c].angles_rad for c in chains]),
+        velocities_rad_s=np.concatenate([results[c].velocities_rad_s for c in chains]),
+        link_names=tuple(k for c in chains for k in CHAINS[c].link_names),
+        lengths_m=np.concatenate([results[c].lengths_m for c in chains]),
+        root_velocity_m_s=np.mean([r.root_velocity_m_s for r in results.values()], axis=0),
+        nis={c: r.nis for c, r in results.items()},
+        results=results,
+    )

@@ -1,0 +1,142 @@
+"""Filtering a whole recording: both chains (in two spawned processes), then the merge.
+
+This is what ``kinect-ukf filter`` runs; the ROS graph runs the same ChainFilter and
+merge_step frame by frame, so the two give the same numbers.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import traceback
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .chain_filter import StepResult, filter_chain
+from .chains import CHAIN_NAMES
+from .merge import merge_step, output_columns
+from .profiles import Profile, get_profile
+
+
+@dataclass
+class RecordingResult:
+    """Merged output of a recording.
+
+    Attributes
+    ----------
+    columns : tuple of str
+        ``merge.output_columns()``.
+    table : ndarray, shape (n_frames, n_columns)
+        One row per filtered frame.
+    lower, upper : list of StepResult
+    profile : str
+    """
+
+    columns: tuple[str, ...]
+    table: np.ndarray
+    lower: list[StepResult]
+    upper: list[StepResult]
+    profile: str
+
+    def column(self, name: str) -> np.ndarray:
+        return self.table[:, self.columns.index(name)]
+
+
+def _worker(chain: str, profile: dict, times, positions, states, engine: str, out_q) -> None:
+    """Spawned process: filter one chain and send progress and the results back."""
+    try:
+        last = [0]
+
+        def progress(n: int) -> None:
+            out_q.put(("progress", chain, n - last[0]))
+            last[0] = n
+
+        results = filter_chain(chain, profile, times, positions, states, engine=engine, progress=progress)
+        out_q.put(("done", chain, results))
+    except BaseException:  # report any failure to the parent instead of dying silently
+        out_q.put(("error", chain, traceback.format_exc()))
+
+
+def filter_recording(times_s: np.ndarray, positions_m: np.ndarray, states: np.ndarray,
+                     exercise: str | dict | Profile, parallel: bool = True,
+                     progress: Callable[[int], None] | None = None, engine: str = "fast") -> RecordingResult:
+    """Filter one person's recording with both chains and merge them.
+
+    Parameters
+    ----------
+    times_s : ndarray, shape (N,)
+        Frame times (s), increasing.
+    positions_m : ndarray, shape (N, 25, 3)
+    states : ndarray, shape (N, 25)
+        The followed body per frame (absent: states 0).
+    exercise : str, dict or Profile
+    parallel : bool
+        Run the two chains in two processes (spawn start method).
+    progress : callable, optional
+        Called with the number of chain-frames just completed (the total is 2 N).
+    """
+    profile = get_profile(exercise)
+    times_s = np.asarray(times_s, dtype=float)
+    positions_m = np.asarray(positions_m, dtype=float)
+    states = np.asarray(states)
+    results: dict[str, list[StepResult]] = {}
+    if parallel:
+        ctx = mp.get_context("spawn")
+        out_q = ctx.Queue()
+        procs = [ctx.Process(target=_worker, args=(c, profile.to_dict() | {"name": profile.name}, times_s,
+                                                   positions_m, states, engine, out_q), daemon=True)
+                 for c in CHAIN_NAMES]
+        for p in procs:
+            p.start()
+        try:
+            while len(results) < len(CHAIN_NAMES):
+                try:
+                    kind, chain, payload = out_q.get(timeout=1.0)
+                except queue.Empty:
+                    dead = [p for p in procs if not p.is_alive() and p.exitcode not in (0, None)]
+                    if dead:
+                        raise RuntimeError(f"a chain filter process died (exit code {dead[0].exitcode})")
+                    continue
+                if kind == "progress" and progress is not None:
+                    progress(payload)
+                elif kind == "done":
+                    results[chain] = payload
+                elif kind == "error":
+                    raise RuntimeError(f"{chain} chain failed:\n{payload}")
+        finally:
+            for p in procs:
+                p.join(timeout=5)
+                if p.is_alive():
+                    p.terminate()
+    else:
+        for c in CHAIN_NAMES:
+            results[c] = filter_chain(c, profile, times_s, positions_m, states, engine=engine, progress=(
+                None if progress is None else _delta(progress)))
+    return assemble(results["lower"], results["upper"], profile.name)
+
+
+def _delta(progress: Callable[[int], None]) -> Callable[[int], None]:
+    last = [0]
+
+    def f(n: int) -> None:
+        progress(n - last[0])
+        last[0] = n
+    return f
+
+
+def assemble(lower: list[StepResult], upper: list[StepResult], profile: str) -> RecordingResult:
+    """Pair the two chains' results frame by frame (by time) and merge them."""
+    by_time = {r.time_s: r for r in upper}
+    rows = []
+    for lo in lower:
+        rows.append(merge_step(lo, by_time.get(lo.time_s)).row())
+    lower_times = {r.time_s for r in lower}
+    for up in upper:
+        if up.time_s not in lower_times:
+            rows.append(merge_step(None, up).row())
+    cols = output_columns()
+    table = np.array(rows).reshape(-1, len(cols))
+    if len(table):
+        table = table[np.argsort(table[:, 0], kind="stable")]
+    return RecordingResult(cols, table, lower, upper, profile)

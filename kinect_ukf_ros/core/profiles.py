@@ -1,0 +1,204 @@
+"""Exercise profiles: the paper's per-exercise covariances, kept as data in config/profiles.yaml.
+
+A profile is a plain dict (so the ROS nodes can expose it as parameters) validated into
+a :class:`Profile`. ``Profile.process_variance(chain)`` and ``Profile.observation_variance``
+give the diagonal Q and R entries for one frame.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .chains import CHAIN_NAMES, Chain
+from .errors import ProfileError
+
+#: The paper's four exercises (Appendix A.4).
+EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
+POSTURES = ("standing", "seated")
+
+#: Variance groups per chain; each gives ``<group>_angle`` and ``<group>_angular_velocity``
+#: keys, besides root_position, root_velocity and link_length.
+CHAIN_GROUPS = {
+    "lower": ("root", "hip", "knee", "ankle"),
+    "upper": ("root", "spine", "neck", "shoulder_center", "shoulder", "elbow"),
+}
+SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s")
+
+
+def chain_keys(chain_name: str) -> tuple[str, ...]:
+    """The variance keys a profile must give for one chain."""
+    keys = ["root_position", "root_velocity"]
+    for group in CHAIN_GROUPS[chain_name]:
+        keys += [f"{group}_angle", f"{group}_angular_velocity"]
+    keys.append("link_length")
+    return tuple(keys)
+
+
+def config_dir() -> Path:
+    """The folder holding profiles.yaml and the node parameter files.
+
+    Looked up in this order: ``$KINECT_UKF_CONFIG``; the source tree (``<repo>/config``,
+    for a development checkout); ``<prefix>/share/kinect_ukf_ros/config`` of this Python
+    (pip installs) or of the ament index (colcon installs).
+    """
+    candidates: list[Path] = []
+    env = os.environ.get("KINECT_UKF_CONFIG")
+    if env:
+        candidates.append(Path(env))
+    candidates.append(Path(__file__).resolve().parents[2] / "config")
+    candidates.append(Path(sys.prefix) / "share" / "kinect_ukf_ros" / "config")
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            candidates.append(Path(prefix) / "share" / "kinect_ukf_ros" / "config")
+    for c in candidates:
+        if (c / "profiles.yaml").is_file():
+            return c
+    raise ProfileError("config/profiles.yaml not found (looked in: " + ", ".join(map(str, candidates)) + ")")
+
+
+def load_profiles(path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:
+    """Read profiles.yaml into plain dicts ``{name: profile_dict}`` (each validated)."""
+    import yaml
+
+    path = Path(path) if path is not None else config_dir() / "profiles.yaml"
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ProfileError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("profiles"), dict):
+        raise ProfileError(f"{path}: expected a top-level 'profiles:' mapping")
+    profiles = {str(k): v for k, v in data["profiles"].items()}
+    for name, d in profiles.items():
+        try:
+            profile_from_dict(name, d)
+        except ProfileError as exc:
+            raise ProfileError(f"{path}: {exc}") from None
+    return profiles
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A validated exercise profile.
+
+    Attributes
+    ----------
+    name : str
+    initial_posture : {'standing', 'seated'}
+    observation_variance_m2 : float
+        Per-coordinate observation variance R (m^2) of a tracked joint.
+    inferred_variance_scale : float
+        Multiplier on R for inferred joints.
+    calibration_frames : int
+        Frames averaged for link lengths.
+    reinit_after_s : float
+        A body unseen this long re-initialises on its return.
+    variances : dict
+        ``{chain: {key: per-frame variance}}``.
+    """
+
+    name: str
+    initial_posture: str
+    observation_variance_m2: float
+    inferred_variance_scale: float
+    calibration_frames: int
+    reinit_after_s: float
+    variances: Mapping[str, Mapping[str, float]]
+    description: str = ""
+
+    def process_variance(self, chain: Chain) -> np.ndarray:
+        """Diagonal of the per-frame process covariance Q for ``chain``, shape (n,)."""
+        v = self.variances[chain.name]
+        q = np.empty(chain.n)
+        q[0:3] = v["root_position"]
+        q[3:6] = v["root_velocity"]
+        groups = chain.dof_groups()
+        q[chain.angle_idx] = [v[f"{g}_angle"] for g in groups]
+        q[chain.vel_idx] = [v[f"{g}_angular_velocity"] for g in groups]
+        q[chain.length_idx] = v["link_length"]
+        return q
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "description": self.description,
+            "initial_posture": self.initial_posture,
+            "observation_variance_m2": self.observation_variance_m2,
+            "inferred_variance_scale": self.inferred_variance_scale,
+            "calibration_frames": self.calibration_frames,
+            "reinit_after_s": self.reinit_after_s,
+        }
+        for c in CHAIN_NAMES:
+            d[c] = dict(self.variances[c])
+        return d
+
+
+def _positive(name: str, key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProfileError(f"profile {name!r}: {key} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value) or value <= 0.0:
+        raise ProfileError(f"profile {name!r}: {key} must be a positive finite number, got {value!r}")
+    return value
+
+
+def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
+    """Validate a plain-dict profile; raises :class:`ProfileError` naming the bad key."""
+    if not isinstance(d, Mapping):
+        raise ProfileError(f"profile {name!r}: expected a mapping, got {type(d).__name__}")
+    posture = d.get("initial_posture", "standing")
+    if posture not in POSTURES:
+        raise ProfileError(f"profile {name!r}: initial_posture must be one of {POSTURES}, got {posture!r}")
+    scalars = {}
+    for key in SCALAR_KEYS:
+        if key not in d:
+            raise ProfileError(f"profile {name!r}: missing {key}")
+        scalars[key] = _positive(name, key, d[key])
+    frames = d.get("calibration_frames", 30)
+    if isinstance(frames, bool) or not isinstance(frames, (int, float)) or frames != int(frames) or frames < 1:
+        raise ProfileError(f"profile {name!r}: calibration_frames must be a positive integer, got {frames!r}")
+    variances: dict[str, dict[str, float]] = {}
+    for chain_name in CHAIN_NAMES:
+        block = d.get(chain_name)
+        if not isinstance(block, Mapping):
+            raise ProfileError(f"profile {name!r}: missing the '{chain_name}' variances")
+        keys = chain_keys(chain_name)
+        unknown = sorted(set(block) - set(keys))
+        if unknown:
+            raise ProfileError(f"profile {name!r}: unknown {chain_name} key {unknown[0]!r}")
+        variances[chain_name] = {}
+        for key in keys:
+            if key not in block:
+                raise ProfileError(f"profile {name!r}: missing {chain_name}.{key}")
+            variances[chain_name][key] = _positive(name, f"{chain_name}.{key}", block[key])
+    return Profile(
+        name=name,
+        initial_posture=posture,
+        calibration_frames=int(frames),
+        variances=variances,
+        description=str(d.get("description", "")),
+        **scalars,
+    )
+
+
+def get_profile(name_or_profile: str | Profile | Mapping[str, Any],
+                profiles: Mapping[str, Mapping[str, Any]] | None = None) -> Profile:
+    """Resolve an exercise name (looked up in ``profiles`` or config/profiles.yaml), a
+    profile dict, or a :class:`Profile` into a validated :class:`Profile`."""
+    if isinstance(name_or_profile, Profile):
+        return name_or_profile
+    if isinstance(name_or_profile, Mapping):
+        return profile_from_dict(str(name_or_profile.get("name", "custom")), name_or_profile)
+    profiles = load_profiles() if profiles is None else profiles
+    if name_or_profile not in profiles:
+        raise ProfileError(
+            f"unknown exercise {name_or_profile!r}: expected one of {', '.join(sorted(profiles))}"
+        )
+    return profile_from_dict(name_or_profile, profiles[name_or_profile])
