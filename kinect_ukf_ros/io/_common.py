@@ -34,6 +34,7 @@ def file_error(path: Path | str, problem: str, line: int | None = None) -> UserE
 
 def short(token: str, limit: int = 30) -> str:
     """``repr`` of a token, cut to ``limit`` characters, for quoting it in a message."""
+    token = str(token)
     token = token if len(token) <= limit else token[:limit] + "..."
     return repr(token)
 
@@ -217,7 +218,7 @@ def check_times(path: Path | str, line_numbers: np.ndarray, times_s: np.ndarray)
     bad = ~np.isfinite(times_s)
     if bad.any():
         i = int(np.argmax(bad))
-        raise file_error(path, f"time {times_s[i]!r} is not a finite number", int(line_numbers[i]))
+        raise file_error(path, f"time {float(times_s[i])!r} is not a finite number", int(line_numbers[i]))
     back = np.diff(times_s) < 0
     if back.any():
         i = int(np.argmax(back)) + 1

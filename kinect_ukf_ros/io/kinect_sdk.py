@@ -69,7 +69,7 @@ def parse(path: Path | str, text: str) -> Recording:
         if not line.strip():
             continue
         fields = line.split(",")
-        if len(fields) == N_VALUES + 1 and not fields[-1].strip():
+        if len(fields) > 1 and not fields[-1].strip():
             fields.pop()  # trailing comma
         if len(fields) != N_VALUES:
             raise file_error(

@@ -110,7 +110,7 @@ def parse(path: Path | str, text: str) -> Recording:
     line_numbers: list[int] = []
     for number, line in numbered[1:]:
         fields = line.split(",")
-        if len(fields) == n_cols + 1 and not fields[-1].strip():
+        if len(fields) > 1 and not fields[-1].strip() and len(fields) != n_cols:
             fields.pop()  # trailing comma
         if len(fields) != n_cols:
             raise file_error(path, f"wrong column count: {len(fields)} values, expected {n_cols} "
