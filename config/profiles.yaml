@@ -15,6 +15,13 @@
 #   calibration_frames       frames averaged for the link lengths (paper: the first 30 = 1 s).
 #   initial_posture          'standing' (2MS, US) or 'seated' (30SCS, 8FUAG), as in the paper.
 #   reinit_after_s           a body unseen for longer than this re-initialises on its return.
+#   angle_prior_sd_rad       SD of a weak pseudo-observation pulling every angle towards 0 (the
+#                            standing posture). Directions the joint positions cannot see (the neck's
+#                            spin about the neck-head line, the split of a twist between spine_base and
+#                            spine_mid, hip rotation with a straight knee) otherwise random-walk without
+#                            bound under the constant-velocity model and drag the chain off (measured:
+#                            upper chain drifting to 6-43 mm error on a static noise-free posture within
+#                            20 s). 1 rad is far weaker than the joint observations of any observable angle.
 #
 # A site can add a profile here (a new top-level key under `profiles`) without code changes.
 profiles:
@@ -25,6 +32,7 @@ profiles:
     inferred_variance_scale: 10.0
     calibration_frames: 30
     reinit_after_s: 0.5
+    angle_prior_sd_rad: 1.0
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-4
@@ -60,6 +68,7 @@ profiles:
     inferred_variance_scale: 10.0
     calibration_frames: 30
     reinit_after_s: 0.5
+    angle_prior_sd_rad: 1.0
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-3
@@ -95,6 +104,7 @@ profiles:
     inferred_variance_scale: 10.0
     calibration_frames: 30
     reinit_after_s: 0.5
+    angle_prior_sd_rad: 1.0
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-2
@@ -130,6 +140,7 @@ profiles:
     inferred_variance_scale: 10.0
     calibration_frames: 30
     reinit_after_s: 0.5
+    angle_prior_sd_rad: 1.0
     lower:
       root_position: 1.0e-8
       root_velocity: 1.0e-6

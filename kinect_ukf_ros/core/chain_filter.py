@@ -173,6 +173,8 @@ class ChainFilter:
         self._q = self.profile.process_variance(self.chain)
         self._r_tracked = self.profile.observation_variance_m2
         self._r_inferred = self.profile.observation_variance_m2 * self.profile.inferred_variance_scale
+        self._prior_mean = np.zeros(len(self.chain.dof_names))
+        self._prior_var = np.full(len(self.chain.dof_names), self.profile.angle_prior_sd_rad ** 2)
 
     def _start(self) -> list[StepResult]:
         buf = self._buffer
@@ -230,16 +232,18 @@ class ChainFilter:
         n_obs = int(mask.sum())
         if n_obs:
             self._last_seen = time_s
-            z = obs_pos[mask].ravel()
             r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred, self._r_tracked)
-            R = np.diag(np.repeat(r, 3))
+            # Joint positions, then the neutral-posture pseudo-observation of every angle.
+            z = np.concatenate([obs_pos[mask].ravel(), self._prior_mean])
+            R = np.diag(np.concatenate([np.repeat(r, 3), self._prior_var]))
             x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
-            directions = self._directions
+            directions, ai = self._directions, chain.angle_idx
             if self.engine == "fast":
-                nis = self.ukf.update(
-                    z, R, lambda sig: forward_kinematics(chain, sig, directions)[:, mask].reshape(len(sig), -1))
+                nis = self.ukf.update(z, R, lambda sig: np.concatenate(
+                    [forward_kinematics(chain, sig, directions)[:, mask].reshape(len(sig), -1), sig[:, ai]], axis=1))
             else:
-                nis = self.ukf.update(z, R, lambda x: forward_kinematics(chain, x, directions)[mask].ravel())
+                nis = self.ukf.update(z, R, lambda x: np.concatenate(
+                    [forward_kinematics(chain, x, directions)[mask].ravel(), x[ai]]))
             if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
                 self._restore(x_prior, P_prior)
                 self.counters.rejected_updates += 1

@@ -28,7 +28,7 @@ CHAIN_GROUPS = {
     "lower": ("root", "hip", "knee", "ankle"),
     "upper": ("root", "spine", "neck", "shoulder_center", "shoulder", "elbow"),
 }
-SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s")
+SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad")
 
 
 def chain_keys(chain_name: str) -> tuple[str, ...]:
@@ -101,6 +101,8 @@ class Profile:
         Frames averaged for link lengths.
     reinit_after_s : float
         A body unseen this long re-initialises on its return.
+    angle_prior_sd_rad : float
+        SD of the weak neutral-posture pseudo-observation on every angle (see chain_filter).
     variances : dict
         ``{chain: {key: per-frame variance}}``.
     """
@@ -111,6 +113,7 @@ class Profile:
     inferred_variance_scale: float
     calibration_frames: int
     reinit_after_s: float
+    angle_prior_sd_rad: float
     variances: Mapping[str, Mapping[str, float]]
     description: str = ""
 
@@ -134,6 +137,7 @@ class Profile:
             "inferred_variance_scale": self.inferred_variance_scale,
             "calibration_frames": self.calibration_frames,
             "reinit_after_s": self.reinit_after_s,
+            "angle_prior_sd_rad": self.angle_prior_sd_rad,
         }
         for c in CHAIN_NAMES:
             d[c] = dict(self.variances[c])
