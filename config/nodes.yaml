@@ -1,0 +1,44 @@
+# Node parameter defaults of the kinect_ukf_ros graph (`node_name: ros__parameters:` form).
+# Used by launch/kinect_ukf.launch.py and `kinect-ukf launch` (both pass this file, then the
+# command's own overrides: exercise, source, file, rate, loop). Every parameter is described by
+# its node (ParameterDescriptor); see also the module docstrings in kinect_ukf_ros/ros/.
+kinect_driver:
+  ros__parameters:
+    source: replay            # 'kinect' (pykinect2, Windows) or 'replay'
+    file: ""                  # recording to replay; empty: the shipped data/Ges01_wavehand.csv
+    rate: 1.0                 # replay speed factor
+    loop: false               # replay: start again at the end
+    frame_id: depth_camera_link
+    # replay: play once these 'topic:count' have subscribers ([""]: at once); the graph
+    # (kinect_ukf_ros/ros/graph.py) sets it to its filters and merger ...
+    wait_for_subscribers: [""]
+    wait_timeout_s: 10.0      # ... but not longer than this
+    end_grace_s: 1.0          # replay: stay up this long after the last frame, then exit 0
+    sensor_timeout_s: 5.0     # kinect: first body frame must arrive within this
+    poll_period_s: 0.005      # kinect: body stream polling period
+
+lower_body_filter:
+  ros__parameters:
+    chain: lower
+    exercise: US              # profile name: 2MS, 30SCS, 8FUAG, US (config/profiles.yaml) or a site's own
+    profiles_file: ""         # empty: config/profiles.yaml
+    lost_timeout_s: 0.5       # followed person absent longer than this: take the closest body
+    marker_convention: kinect_v2   # or azure_k4abt for the Azure Kinect ROS driver's markers
+    frame_id: depth_camera_link
+    status_period_s: 1.0
+
+upper_body_filter:
+  ros__parameters:
+    chain: upper
+    exercise: US
+    profiles_file: ""
+    lost_timeout_s: 0.5
+    marker_convention: kinect_v2
+    frame_id: depth_camera_link
+    status_period_s: 1.0
+
+kinect_ukf_merger:
+  ros__parameters:
+    chain_timeout_s: 0.5      # a chain silent this long: ERROR in diagnostics, the other chain alone
+    diagnostics_period_s: 1.0
+    frame_id: depth_camera_link

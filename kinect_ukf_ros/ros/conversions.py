@@ -1,0 +1,386 @@
+"""Conversions between core types and ROS messages. No node, no rclpy context needed.
+
+Skeletons on the wire (``kinect/bodies``, ``kinect_ukf/skeleton``)
+-------------------------------------------------------------------
+``visualization_msgs/MarkerArray`` in the Azure Kinect ROS driver's body-tracking
+convention, so RViz shows it and the filter also accepts that driver's
+``body_tracking_data``:
+
+* The array starts with one ``DELETEALL`` marker. It clears the previous frame's
+  markers in RViz and carries the frame's header, so even a frame with no body has a
+  capture stamp (the filter needs it to predict through the gap).
+* Then one ``SPHERE`` per joint: ``id = body_index * 100 + joint_index`` (Kinect v2
+  ``JointType`` order, :data:`~kinect_ukf_ros.core.skeleton.JOINT_NAMES`; the body index
+  is the sensor's body slot 0..5), ``pose.position`` = joint position (m, Kinect camera
+  space), ``pose.orientation`` = joint orientation (x, y, z, w) where known, identity
+  otherwise, ``header.frame_id`` = the ``frame_id`` parameter (default
+  ``depth_camera_link``, the Azure driver's frame), ``header.stamp`` = capture time.
+* ``ns = "body_<tracking_id>"`` carries the sensor's 64-bit tracking id (it does not fit
+  the int32 ``id``).
+* ``color.a`` carries the joint's tracking state: 1.0 tracked, 0.5 inferred, 0.0 not
+  tracked (invisible in RViz). Decoded with thresholds: a >= 0.75 tracked, a >= 0.25
+  inferred, else not tracked.
+* Joints with no finite position are not sent.
+
+Markers from other publishers (``ns`` not of the form ``body_<int>``, e.g. the Azure
+driver, whose markers carry no tracking state) are taken as TRACKED, with tracking id
+``id // 100``. With ``convention="azure_k4abt"`` their joint index is the Azure Body
+Tracking SDK's (32 joints) and is mapped onto the 25 Kinect v2 joints
+(:data:`AZURE_TO_KINECT_V2`), positions are turned from the Azure depth camera's axes
+(x right, y down, z forward) into Kinect v2 camera space (x left, y up, z forward), and
+orientations are dropped (the SDKs' joint frames differ).
+Markers with an unknown joint index or a non-finite position are dropped and counted.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..core.skeleton import JOINT_INDEX, N_JOINTS, Body, Frame, TrackingState
+
+#: Default ``header.frame_id`` of skeleton markers (the Azure Kinect ROS driver's frame).
+DEFAULT_FRAME_ID = "depth_camera_link"
+#: ``id = body_index * JOINT_ID_STRIDE + joint_index``.
+JOINT_ID_STRIDE = 100
+#: Prefix of ``ns`` in this package's markers: ``body_<tracking_id>``.
+NS_PREFIX = "body_"
+#: Joint conventions accepted by :func:`frame_from_markers`.
+CONVENTIONS = ("kinect_v2", "azure_k4abt")
+#: Sphere diameter (m) of joint markers.
+MARKER_SCALE_M = 0.05
+
+STATE_ALPHA = {
+    int(TrackingState.TRACKED): 1.0,
+    int(TrackingState.INFERRED): 0.5,
+    int(TrackingState.NOT_TRACKED): 0.0,
+}
+
+#: Azure Body Tracking SDK joint index (k4abt_joint_id_t) -> Kinect v2 joint index.
+#: Azure joints without a Kinect v2 counterpart (clavicles, nose, eyes, ears) are ignored.
+AZURE_TO_KINECT_V2: dict[int, int] = {
+    0: JOINT_INDEX["spine_base"],       # PELVIS
+    1: JOINT_INDEX["spine_mid"],        # SPINE_NAVEL
+    2: JOINT_INDEX["spine_shoulder"],   # SPINE_CHEST
+    3: JOINT_INDEX["neck"],
+    5: JOINT_INDEX["shoulder_left"],
+    6: JOINT_INDEX["elbow_left"],
+    7: JOINT_INDEX["wrist_left"],
+    8: JOINT_INDEX["hand_left"],
+    9: JOINT_INDEX["hand_tip_left"],
+    10: JOINT_INDEX["thumb_left"],
+    12: JOINT_INDEX["shoulder_right"],
+    13: JOINT_INDEX["elbow_right"],
+    14: JOINT_INDEX["wrist_right"],
+    15: JOINT_INDEX["hand_right"],
+    16: JOINT_INDEX["hand_tip_right"],
+    17: JOINT_INDEX["thumb_right"],
+    18: JOINT_INDEX["hip_left"],
+    19: JOINT_INDEX["knee_left"],
+    20: JOINT_INDEX["ankle_left"],
+    21: JOINT_INDEX["foot_left"],
+    22: JOINT_INDEX["hip_right"],
+    23: JOINT_INDEX["knee_right"],
+    24: JOINT_INDEX["ankle_right"],
+    25: JOINT_INDEX["foot_right"],
+    26: JOINT_INDEX["head"],
+}
+AZURE_IGNORED = frozenset({4, 11, 27, 28, 29, 30, 31})
+AZURE_N_JOINTS = 32
+
+# A colour per body slot (RViz only).
+_BODY_RGB = ((0.9, 0.2, 0.2), (0.2, 0.8, 0.2), (0.2, 0.4, 0.9), (0.9, 0.8, 0.1), (0.8, 0.3, 0.8), (0.2, 0.8, 0.8))
+
+
+# --- stamps ---------------------------------------------------------------------------------
+
+def time_msg_from_ns(stamp_ns: int) -> Time:
+    """builtin_interfaces/Time from integer nanoseconds."""
+    stamp_ns = int(stamp_ns)
+    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+
+
+def ns_from_time_msg(stamp: Time) -> int:
+    """Integer nanoseconds from builtin_interfaces/Time (exact)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+# --- Frame -> MarkerArray -------------------------------------------------------------------
+
+def state_from_alpha(alpha: float) -> int:
+    """Tracking state encoded in a marker's ``color.a`` (see module docstring)."""
+    if alpha >= 0.75:
+        return int(TrackingState.TRACKED)
+    if alpha >= 0.25:
+        return int(TrackingState.INFERRED)
+    return int(TrackingState.NOT_TRACKED)
+
+
+def _joint_marker(header: Header, ns: str, marker_id: int, position_m, quat_xyzw, rgb, alpha: float) -> Marker:
+    m = Marker()
+    m.header = header
+    m.ns = ns
+    m.id = int(marker_id)
+    m.type = Marker.SPHERE
+    m.action = Marker.ADD
+    m.pose = Pose(
+        position=Point(x=float(position_m[0]), y=float(position_m[1]), z=float(position_m[2])),
+        orientation=Quaternion(x=float(quat_xyzw[0]), y=float(quat_xyzw[1]),
+                               z=float(quat_xyzw[2]), w=float(quat_xyzw[3])),
+    )
+    m.scale = Vector3(x=MARKER_SCALE_M, y=MARKER_SCALE_M, z=MARKER_SCALE_M)
+    m.color = ColorRGBA(r=float(rgb[0]), g=float(rgb[1]), b=float(rgb[2]), a=float(alpha))
+    return m
+
+
+def _delete_all(header: Header) -> Marker:
+    m = Marker()
+    m.header = header
+    m.action = Marker.DELETEALL
+    return m
+
+
+def markers_from_frame(frame: Frame, stamp: Time, frame_id: str = DEFAULT_FRAME_ID,
+                       body_indices: list[int] | None = None) -> MarkerArray:
+    """MarkerArray of every body of ``frame`` (module docstring convention).
+
+    Parameters
+    ----------
+    frame : Frame
+        Its ``time_s`` is not used; the capture time is ``stamp``.
+    stamp : builtin_interfaces/Time
+        Capture stamp for every marker's header.
+    frame_id : str
+    body_indices : list of int, optional
+        Sensor body slot of each body (0..5); default: the position in ``frame.bodies``.
+    """
+    header = Header(stamp=stamp, frame_id=frame_id)
+    out = MarkerArray()
+    out.markers.append(_delete_all(header))
+    for k, body in enumerate(frame.bodies):
+        b = k if body_indices is None else int(body_indices[k])
+        ns = f"{NS_PREFIX}{int(body.tracking_id)}"
+        rgb = _BODY_RGB[b % len(_BODY_RGB)]
+        for j in range(N_JOINTS):
+            p = body.positions_m[j]
+            if not np.isfinite(p).all():
+                continue
+            q = body.orientations_wxyz[j]
+            q_xyzw = (q[1], q[2], q[3], q[0]) if np.isfinite(q).all() else (0.0, 0.0, 0.0, 1.0)
+            alpha = STATE_ALPHA.get(int(body.states[j]), 0.0)
+            out.markers.append(_joint_marker(header, ns, b * JOINT_ID_STRIDE + j, p, q_xyzw, rgb, alpha))
+    return out
+
+
+def markers_from_positions(positions_m: dict[int, np.ndarray], stamp: Time, frame_id: str = DEFAULT_FRAME_ID,
+                           ns: str = "kinect_ukf", body_index: int = 0) -> MarkerArray:
+    """MarkerArray of filtered joint positions ``{joint_index: (3,) m}``, all drawn as tracked
+    (alpha 1), ids ``body_index * 100 + joint_index``; non-finite positions are skipped."""
+    header = Header(stamp=stamp, frame_id=frame_id)
+    out = MarkerArray()
+    out.markers.append(_delete_all(header))
+    rgb = (0.1, 0.6, 1.0)
+    for j in sorted(positions_m):
+        p = np.asarray(positions_m[j], dtype=float)
+        if not np.isfinite(p).all():
+            continue
+        out.markers.append(_joint_marker(header, ns, body_index * JOINT_ID_STRIDE + j, p,
+                                         (0.0, 0.0, 0.0, 1.0), rgb, 1.0))
+    return out
+
+
+# --- MarkerArray -> Frame -------------------------------------------------------------------
+
+@dataclass
+class DecodedFrame:
+    """A MarkerArray decoded into a Frame.
+
+    Attributes
+    ----------
+    stamp_ns : int or None
+        Capture stamp (ns) from the markers' headers; None for an empty array.
+    stamp : builtin_interfaces/Time or None
+        The same stamp as a message (to carry through unchanged).
+    frame_id : str
+    frame : Frame
+        ``time_s`` = ``(stamp_ns - origin_ns) * 1e-9`` (0 when there is no stamp).
+    body_indices : list of int
+        The body slot of each body in ``frame.bodies``.
+    dropped_unknown_id : int
+        Markers whose joint index is not a known joint of the convention.
+    dropped_non_finite : int
+        Markers with a NaN/inf position (or orientation of our own convention).
+    """
+
+    stamp_ns: int | None
+    stamp: Time | None
+    frame_id: str
+    frame: Frame
+    body_indices: list[int] = field(default_factory=list)
+    dropped_unknown_id: int = 0
+    dropped_non_finite: int = 0
+
+
+def _parse_ns(ns: str) -> int | None:
+    if ns.startswith(NS_PREFIX):
+        try:
+            return int(ns[len(NS_PREFIX):])
+        except ValueError:
+            return None
+    return None
+
+
+def frame_from_markers(msg: MarkerArray, origin_ns: int = 0, convention: str = "kinect_v2") -> DecodedFrame:
+    """Decode a skeleton MarkerArray (module docstring convention) into a Frame.
+
+    Bodies are keyed by (tracking id, body slot) and returned in body-slot order; joints
+    not present are NaN with state NOT_TRACKED; a body with no joint left is not returned.
+    """
+    if convention not in CONVENTIONS:
+        raise ValueError(f"unknown marker convention {convention!r}: expected one of {CONVENTIONS}")
+    stamp = None
+    stamp_ns = None
+    frame_id = ""
+    bodies: dict[tuple[int, int], Body] = {}
+    unknown = 0
+    non_finite = 0
+    for m in msg.markers:
+        if stamp is None:
+            stamp = m.header.stamp
+            stamp_ns = ns_from_time_msg(stamp)
+            frame_id = m.header.frame_id
+        if m.action != Marker.ADD:
+            continue
+        slot, joint = divmod(int(m.id), JOINT_ID_STRIDE)
+        tracking_id = _parse_ns(m.ns)
+        ours = tracking_id is not None
+        if not ours:
+            tracking_id = slot
+        if convention == "azure_k4abt" and not ours:
+            if joint in AZURE_IGNORED:
+                continue
+            if joint not in AZURE_TO_KINECT_V2 or m.id < 0:
+                unknown += 1
+                continue
+            joint = AZURE_TO_KINECT_V2[joint]
+        elif m.id < 0 or joint >= N_JOINTS:
+            unknown += 1
+            continue
+        p = m.pose.position
+        pos = np.array([p.x, p.y, p.z], dtype=float)
+        if not np.isfinite(pos).all():
+            non_finite += 1
+            continue
+        o = m.pose.orientation
+        quat_wxyz = np.array([o.w, o.x, o.y, o.z], dtype=float)
+        if convention == "azure_k4abt" and not ours:
+            pos = np.array([-pos[0], -pos[1], pos[2]])
+            quat_wxyz = np.full(4, np.nan)
+        elif not np.isfinite(quat_wxyz).all():
+            quat_wxyz = np.full(4, np.nan)
+        elif quat_wxyz[0] == 1.0 and not quat_wxyz[1:].any():
+            quat_wxyz = np.full(4, np.nan)  # identity is what we send for "unknown"
+        key = (slot, tracking_id)
+        body = bodies.get(key)
+        if body is None:
+            body = Body(tracking_id=tracking_id, positions_m=np.full((N_JOINTS, 3), np.nan),
+                        states=np.zeros(N_JOINTS, dtype=np.int8))
+            bodies[key] = body
+        body.positions_m[joint] = pos
+        body.orientations_wxyz[joint] = quat_wxyz
+        body.states[joint] = state_from_alpha(m.color.a) if ours else int(TrackingState.TRACKED)
+    keys = sorted(bodies)
+    time_s = (stamp_ns - origin_ns) * 1e-9 if stamp_ns is not None else 0.0
+    frame = Frame(time_s=time_s, bodies=[bodies[k] for k in keys])
+    return DecodedFrame(stamp_ns=stamp_ns, stamp=stamp, frame_id=frame_id, frame=frame,
+                        body_indices=[k[0] for k in keys], dropped_unknown_id=unknown,
+                        dropped_non_finite=non_finite)
+
+
+def finite_or_zero(values) -> list[float]:
+    """Floats for a message field; non-finite values become 0.0 (never publish NaN)."""
+    return [float(v) if math.isfinite(v) else 0.0 for v in np.asarray(values, dtype=float).ravel()]
+
+
+# --- one chain's StepResult <-> sensor_msgs/JointState (kinect_ukf/<chain>/state) -----------
+#
+# Layout (float64 throughout, so the merger works on the filter's exact numbers):
+#   name[i] = <dof>                    position = angle (rad), velocity = angular velocity (rad/s)
+#   name[i] = length_<parent>_<child>  position = link length (m)
+#   name[i] = <joint>_x | _y | _z      position = filtered joint position (m), chain.joint_names order
+#   name[i] = root_velocity_x|_y|_z    position = root velocity (m/s)
+#   name[i] = nis | n_observed | predict_only (0/1) | repairs | reinits | dropped | rejected_updates
+#                                      position = that value
+# velocity is 0 for every entry but the DOFs; effort is empty. header.stamp = the capture stamp of
+# the input frame, header.frame_id = the skeleton's frame. Entries are in this order, but readers
+# look them up by name.
+
+STATE_COUNTERS = ("nis", "n_observed", "predict_only", "repairs", "reinits", "dropped", "rejected_updates")
+
+
+def state_names(chain) -> list[str]:
+    """JointState names of a chain's state message (layout above)."""
+    names = list(chain.dof_names) + list(chain.link_names)
+    names += [f"{j}_{c}" for j in chain.joint_names for c in "xyz"]
+    names += [f"root_velocity_{c}" for c in "xyz"]
+    names += list(STATE_COUNTERS)
+    return names
+
+
+def state_msg_from_result(result, chain, stamp: Time, frame_id: str = DEFAULT_FRAME_ID):
+    """sensor_msgs/JointState of one StepResult (layout above)."""
+    from sensor_msgs.msg import JointState
+
+    n_dof = len(chain.dof_names)
+    position = np.concatenate([
+        np.asarray(result.angles_rad, dtype=float),
+        np.asarray(result.lengths_m, dtype=float),
+        np.asarray(result.positions_m, dtype=float).reshape(-1),
+        np.asarray(result.root_velocity_m_s, dtype=float),
+        [float(result.nis), float(result.n_observed), float(bool(result.predict_only)), float(result.repairs),
+         float(result.reinits), float(result.dropped), float(result.rejected_updates)],
+    ])
+    velocity = np.zeros(len(position))
+    velocity[:n_dof] = np.asarray(result.velocities_rad_s, dtype=float)
+    msg = JointState()
+    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    msg.name = state_names(chain)
+    msg.position = finite_or_zero(position)
+    msg.velocity = finite_or_zero(velocity)
+    return msg
+
+
+def result_from_state_msg(msg, chain, profile: str = ""):
+    """StepResult (core.chain_filter) back from a chain state JointState; ``time_s`` is the
+    header stamp in seconds. Raises KeyError if an entry is missing."""
+    from ..core.chain_filter import StepResult
+
+    index = {n: i for i, n in enumerate(msg.name)}
+    pos = np.asarray(msg.position, dtype=float)
+    vel = np.asarray(msg.velocity, dtype=float)
+
+    def take(names, arr=pos):
+        return np.array([arr[index[n]] for n in names], dtype=float)
+
+    return StepResult(
+        chain=chain.name,
+        time_s=ns_from_time_msg(msg.header.stamp) * 1e-9,
+        positions_m=take([f"{j}_{c}" for j in chain.joint_names for c in "xyz"]).reshape(-1, 3),
+        angles_rad=take(chain.dof_names),
+        velocities_rad_s=take(chain.dof_names, vel),
+        lengths_m=take(chain.link_names),
+        root_velocity_m_s=take([f"root_velocity_{c}" for c in "xyz"]),
+        nis=float(pos[index["nis"]]),
+        n_observed=int(pos[index["n_observed"]]),
+        predict_only=bool(pos[index["predict_only"]]),
+        repairs=int(pos[index["repairs"]]),
+        reinits=int(pos[index["reinits"]]),
+        dropped=int(pos[index["dropped"]]),
+        rejected_updates=int(pos[index["rejected_updates"]]),
+        profile=profile,
+    )

@@ -1,0 +1,195 @@
+"""driver_node: Kinect v2 bodies onto ``kinect/bodies`` (visualization_msgs/MarkerArray).
+
+``source:=kinect``
+    Reads body frames through pykinect2 (Windows, Kinect for Windows SDK 2.0). Stamp of a
+    frame: the node's clock at the first frame plus the sensor's relative time since then
+    (100-ns ticks), so intervals are the sensor's. Wherever the sensor cannot be used (not
+    Windows, no SDK, pykinect2 import fails, no sensor delivering frames within
+    ``sensor_timeout_s``) the node logs ONE error line saying why and pointing to
+    ``source:=replay``, and exits 1.
+``source:=replay``
+    Plays any file ``kinect_ukf_ros.io.read_recording`` accepts (``file``; default the
+    shipped data/Ges01_wavehand.csv) at the recording's own timing scaled by ``rate``.
+    Stamp of frame i: ``start + (t_i - t_0) / rate``, ``start`` being the node's clock when
+    playback begins (after waiting up to ``wait_timeout_s`` for ``wait_for_subscribers``
+    subscribers of kinect/bodies). With ``loop`` the recording repeats (each pass continues
+    the clock, one frame period after the last frame). At the end (no loop) the node waits
+    ``end_grace_s`` for subscribers to take the last frames and exits 0.
+Every frame is published, also one with no body (a MarkerArray holding only the DELETEALL
+marker that carries the stamp), so downstream filters can predict through gaps.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+from rclpy.node import Node
+from visualization_msgs.msg import MarkerArray
+
+from ..core.errors import UserError
+from ..core.skeleton import FRAME_PERIOD_S
+from . import conversions as conv
+from . import graph
+from .kinect_source import KinectUnavailable, frame_from_body_frame, open_kinect
+from .node_util import FRAME_QOS, declare, run
+
+REPLAY_HINT = ("use source:=replay file:=<recording> to play a recording instead "
+               "(e.g. `kinect-ukf launch --replay FILE`)")
+
+
+class DriverNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("kinect_driver", **kwargs)
+        self.done = False
+        self.exit_code = 0
+        source = declare(self, "source", "replay", "Where bodies come from: 'kinect' (pykinect2) or 'replay'.",
+                         read_only=True)
+        declare(self, "file", "", "Recording to replay (any format kinect_ukf_ros.io reads); "
+                "empty: the shipped data/Ges01_wavehand.csv.", read_only=True)
+        declare(self, "rate", 1.0, "Replay speed factor (2.0 plays twice as fast).", read_only=True)
+        declare(self, "loop", False, "Replay: start again at the end.", read_only=True)
+        declare(self, "frame_id", conv.DEFAULT_FRAME_ID, "header.frame_id of the markers.")
+        declare(self, "wait_for_subscribers", [""],
+                "Replay: before playing, wait until each 'topic:count' has that many subscribers in the graph "
+                "(e.g. 'kinect/bodies:2'); empty: do not wait.", read_only=True)
+        declare(self, "settle_s", 0.3, "Replay: extra seconds after those subscribers appeared.", read_only=True)
+        declare(self, "wait_timeout_s", 10.0, "Replay: longest wait for those subscribers (s).", read_only=True)
+        declare(self, "end_grace_s", 1.0, "Replay: seconds to stay up after the last frame before exiting 0.",
+                read_only=True)
+        declare(self, "sensor_timeout_s", 5.0, "Kinect: seconds to wait for the first body frame.", read_only=True)
+        declare(self, "poll_period_s", 0.005, "Kinect: polling period of the body stream (s).", read_only=True)
+        self.pub = self.create_publisher(MarkerArray, graph.BODIES_TOPIC, FRAME_QOS)
+        self.frames_published = 0
+        if source == "kinect":
+            self._start_kinect()
+        elif source == "replay":
+            self._start_replay()
+        else:
+            self._fail(f"source must be 'kinect' or 'replay', got {source!r}", code=2)
+
+    def _fail(self, message: str, code: int = 1) -> None:
+        self.get_logger().error(message)
+        self.done, self.exit_code = True, code
+
+    def _publish(self, frame, stamp_ns: int, body_indices=None) -> None:
+        msg = conv.markers_from_frame(frame, conv.time_msg_from_ns(stamp_ns),
+                                      self.get_parameter("frame_id").value, body_indices)
+        self.pub.publish(msg)
+        self.frames_published += 1
+
+    # -- live Kinect ---------------------------------------------------------------------
+    def _start_kinect(self) -> None:
+        try:
+            self._kinect = open_kinect()
+        except KinectUnavailable as exc:
+            self._fail(f"source:=kinect unavailable: {exc}; {REPLAY_HINT}")
+            return
+        self._kinect_t0 = None  # (ticks, ns) of the first frame
+        self._kinect_started = time.monotonic()
+        self.create_timer(self.get_parameter("poll_period_s").value, self._poll_kinect)
+        self.get_logger().info("reading bodies from the Kinect v2")
+
+    def _poll_kinect(self) -> None:
+        if self.done:
+            return
+        if not self._kinect.has_new_body_frame():
+            if self._kinect_t0 is None and \
+                    time.monotonic() - self._kinect_started > self.get_parameter("sensor_timeout_s").value:
+                self._fail("source:=kinect unavailable: no Kinect v2 sensor delivered a body frame within "
+                           f"{self.get_parameter('sensor_timeout_s').value} s (is it plugged in and powered?); "
+                           f"{REPLAY_HINT}")
+            return
+        body_frame = self._kinect.get_last_body_frame()
+        if body_frame is None:
+            return
+        ticks = int(body_frame.relative_time)
+        if self._kinect_t0 is None:
+            self._kinect_t0 = (ticks, self.get_clock().now().nanoseconds)
+        stamp_ns = self._kinect_t0[1] + (ticks - self._kinect_t0[0]) * 100
+        frame, slots = frame_from_body_frame(body_frame)
+        self._publish(frame, stamp_ns, slots)
+
+    # -- replay --------------------------------------------------------------------------
+    def _start_replay(self) -> None:
+        path = self.get_parameter("file").value or str(graph.default_replay_file())
+        rate = float(self.get_parameter("rate").value)
+        if not rate > 0:
+            self._fail(f"rate must be positive, got {rate}", code=2)
+            return
+        try:
+            from ..io import read_recording
+
+            self._recording = read_recording(path)
+        except UserError as exc:
+            self._fail(f"replay: {exc}", code=2)
+            return
+        if not self._recording.frames:
+            self._fail(f"replay: {path}: no frames", code=2)
+            return
+        self.get_logger().info(f"replaying {path}: {len(self._recording.frames)} frames, "
+                               f"{self._recording.duration_s:.2f} s, rate {rate}")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._replay_loop, name="replay", daemon=True)
+        self._thread.start()
+
+    def _replay_loop(self) -> None:
+        frames = self._recording.frames
+        rate = float(self.get_parameter("rate").value)
+        loop = bool(self.get_parameter("loop").value)
+        self._wait_for_subscribers()
+        t0 = frames[0].time_s
+        pass_s = (frames[-1].time_s - t0) + FRAME_PERIOD_S
+        start_ns = self.get_clock().now().nanoseconds
+        start_mono = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            for frame in frames:
+                t_rec = k * pass_s + (frame.time_s - t0)
+                due = start_mono + t_rec / rate
+                delay = due - time.monotonic()
+                if delay > 0 and self._stop.wait(delay):
+                    return
+                self._publish(frame, start_ns + round(t_rec * 1e9 / rate))
+            k += 1
+            if not loop:
+                break
+        self.get_logger().info(f"replay finished: {self.frames_published} frames published")
+        if self._stop.wait(float(self.get_parameter("end_grace_s").value)):
+            return
+        self.done = True
+
+    def _wait_for_subscribers(self) -> None:
+        wanted = []
+        for item in self.get_parameter("wait_for_subscribers").value or []:
+            if item:
+                topic, _, count = item.rpartition(":")
+                wanted.append((self.resolve_topic_name(topic), int(count)))
+        if not wanted:
+            return
+        deadline = time.monotonic() + float(self.get_parameter("wait_timeout_s").value)
+        while not self._stop.is_set():
+            missing = [(t, c) for t, c in wanted if self.count_subscribers(t) < c]
+            if not missing:
+                self._stop.wait(float(self.get_parameter("settle_s").value))
+                return
+            if time.monotonic() > deadline:
+                self.get_logger().warning("still waiting for subscribers of " + ", ".join(
+                    f"{t} ({self.count_subscribers(t)} of {c})" for t, c in missing) + "; playing anyway")
+                return
+            time.sleep(0.02)
+
+    def destroy_node(self) -> None:
+        stop = getattr(self, "_stop", None)
+        if stop is not None:
+            stop.set()
+            self._thread.join(timeout=2.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(DriverNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

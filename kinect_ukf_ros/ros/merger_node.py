@@ -1,0 +1,218 @@
+"""merger_node: pairs the two chains' results of each frame and publishes the merged skeleton.
+
+Topics
+  sub  kinect_ukf/lower/state, kinect_ukf/upper/state   sensor_msgs/JointState (conversions layout)
+  sub  kinect_ukf/lower/status, kinect_ukf/upper/status diagnostic_msgs/DiagnosticStatus
+  pub  kinect_ukf/joint_states   sensor_msgs/JointState: name = DOFs (both chains, lower first),
+                                 position = angle (rad), velocity = angular velocity (rad/s)
+  pub  kinect_ukf/skeleton       visualization_msgs/MarkerArray of the merged joint positions
+                                 (id = joint index, body index 0; conversions convention)
+  pub  kinect_ukf/link_lengths   sensor_msgs/JointState: name = link, position = length (m)
+  pub  /diagnostics              diagnostic_msgs/DiagnosticArray every ``diagnostics_period_s``
+Every output carries the capture stamp of its input frame. The results of one frame are
+paired by stamp and merged by core.merge.merge_step (the roots averaged), as the offline
+core.pipeline.assemble does. A frame one chain has not delivered within
+``chain_timeout_s`` is published with the other chain's part only (merge_step(x, None)),
+and while one chain is silent and the other is not, diagnostics report it as ERROR.
+Nothing non-finite is published: such a frame is skipped and counted.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from visualization_msgs.msg import MarkerArray
+
+from ..core.chains import CHAIN_NAMES, get_chain
+from ..core.merge import merge_step
+from ..core.skeleton import JOINT_INDEX
+from . import conversions as conv
+from . import graph
+from .node_util import FRAME_QOS, LATCHED_QOS, declare, run
+
+
+class _ChainIn:
+    """What the merger knows about one chain's input."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.chain = get_chain(name)
+        self.last_arrival: float | None = None  # monotonic s
+        self.count = 0
+        self.window = deque()  # (arrival monotonic s, latency s, nis or None)
+        self.last = None  # last StepResult
+        self.status: dict[str, str] = {}
+
+
+class MergerNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("kinect_ukf_merger", **kwargs)
+        self.done = False
+        self.exit_code = 0
+        declare(self, "chain_timeout_s", 0.5,
+                "A chain silent this long (s) is reported as ERROR and frames are published without it.")
+        declare(self, "diagnostics_period_s", 1.0, "Period (s) of /diagnostics.", read_only=True)
+        declare(self, "frame_id", conv.DEFAULT_FRAME_ID,
+                "frame_id of kinect_ukf/skeleton when the chains' messages carry none.")
+        self.inputs = {c: _ChainIn(c) for c in CHAIN_NAMES}
+        self.pending: dict[int, dict] = {}  # stamp ns -> {"arrival": s, "stamp": Time, "frame_id": str, chain: result}
+        self.out = {"merged": 0, "partial": 0, "non_finite_skipped": 0, "late_dropped": 0}
+        self.last_out_ns = -1
+        self.first_arrival: float | None = None
+        self.pub_joint_states = self.create_publisher(JointState, graph.JOINT_STATES_TOPIC, FRAME_QOS)
+        self.pub_skeleton = self.create_publisher(MarkerArray, graph.SKELETON_TOPIC, FRAME_QOS)
+        self.pub_lengths = self.create_publisher(JointState, graph.LINK_LENGTHS_TOPIC, FRAME_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, graph.DIAGNOSTICS_TOPIC, 10)
+        for c in CHAIN_NAMES:
+            self.create_subscription(JointState, graph.CHAIN_STATE_TOPIC.format(chain=c),
+                                     lambda msg, c=c: self._on_state(c, msg), FRAME_QOS)
+            self.create_subscription(DiagnosticStatus, graph.CHAIN_STATUS_TOPIC.format(chain=c),
+                                     lambda msg, c=c: self._on_status(c, msg), LATCHED_QOS)
+        self.create_timer(0.05, self._flush_stale)
+        self.create_timer(self.get_parameter("diagnostics_period_s").value, self._publish_diagnostics)
+
+    # -- input ---------------------------------------------------------------------------
+    def _on_status(self, chain: str, msg: DiagnosticStatus) -> None:
+        self.inputs[chain].status = {kv.key: kv.value for kv in msg.values}
+
+    def _on_state(self, chain: str, msg: JointState) -> None:
+        now = time.monotonic()
+        inp = self.inputs[chain]
+        try:
+            result = conv.result_from_state_msg(msg, inp.chain, inp.status.get("profile", ""))
+        except (KeyError, IndexError):
+            self.get_logger().warning(f"{chain} state message without the expected entries: ignored",
+                                      throttle_duration_sec=5.0)
+            return
+        stamp_ns = conv.ns_from_time_msg(msg.header.stamp)
+        latency = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
+        inp.last_arrival = now
+        if self.first_arrival is None:
+            self.first_arrival = now
+        inp.count += 1
+        inp.last = result
+        inp.window.append((now, latency, None if result.predict_only else result.nis))
+        if stamp_ns <= self.last_out_ns:  # its frame already went out without it
+            self.out["late_dropped"] += 1
+            return
+        entry = self.pending.setdefault(stamp_ns, {"arrival": now, "stamp": msg.header.stamp,
+                                                   "frame_id": msg.header.frame_id})
+        entry[chain] = result
+        if all(c in entry for c in CHAIN_NAMES):
+            self._emit_until(stamp_ns)
+        elif self._silent(self._other(chain), now):
+            self._emit_until(stamp_ns)
+
+    @staticmethod
+    def _other(chain: str) -> str:
+        return "upper" if chain == "lower" else "lower"
+
+    def _silent(self, chain: str, now: float) -> bool:
+        """No message from ``chain`` for longer than chain_timeout_s (counted, for a chain never
+        heard from, since the first message of any chain)."""
+        last = self.inputs[chain].last_arrival
+        if last is None:
+            last = self.first_arrival
+        timeout = float(self.get_parameter("chain_timeout_s").value)
+        return last is None or now - last > timeout
+
+    def _flush_stale(self) -> None:
+        if not self.pending:
+            return
+        now = time.monotonic()
+        timeout = float(self.get_parameter("chain_timeout_s").value)
+        stale = [s for s, e in self.pending.items() if now - e["arrival"] > timeout]
+        if stale:
+            self._emit_until(max(stale))
+
+    # -- output --------------------------------------------------------------------------
+    def _emit_until(self, stamp_ns: int) -> None:
+        """Publish every pending frame up to ``stamp_ns``, in stamp order."""
+        for s in sorted(k for k in self.pending if k <= stamp_ns):
+            entry = self.pending.pop(s)
+            self._publish(s, entry)
+
+    def _publish(self, stamp_ns: int, entry: dict) -> None:
+        merged = merge_step(entry.get("lower"), entry.get("upper"))
+        values = [merged.angles_rad, merged.velocities_rad_s, merged.lengths_m, merged.positions_m]
+        if not all(np.isfinite(v).all() for v in values):
+            self.out["non_finite_skipped"] += 1
+            return
+        stamp = entry["stamp"]
+        header = Header(stamp=stamp, frame_id="")
+        js = JointState(header=header, name=list(merged.dof_names),
+                        position=[float(v) for v in merged.angles_rad],
+                        velocity=[float(v) for v in merged.velocities_rad_s])
+        lengths = JointState(header=header, name=list(merged.link_names),
+                             position=[float(v) for v in merged.lengths_m])
+        frame_id = entry["frame_id"] or self.get_parameter("frame_id").value
+        skeleton = conv.markers_from_positions(
+            {JOINT_INDEX[n]: p for n, p in zip(merged.joint_names, merged.positions_m)}, stamp, frame_id)
+        self.pub_joint_states.publish(js)
+        self.pub_skeleton.publish(skeleton)
+        self.pub_lengths.publish(lengths)
+        self.last_out_ns = stamp_ns
+        self.out["merged" if len(merged.chains) == 2 else "partial"] += 1
+
+    # -- diagnostics ---------------------------------------------------------------------
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        period = float(self.get_parameter("diagnostics_period_s").value)
+        silent = {c: self._silent(c, now) for c in CHAIN_NAMES}
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        for c, inp in self.inputs.items():
+            while inp.window and now - inp.window[0][0] > max(period, 1.0):
+                inp.window.popleft()
+            n = len(inp.window)
+            lat = np.array([w[1] for w in inp.window]) * 1e3
+            nis = [w[2] for w in inp.window if w[2] is not None]
+            st = DiagnosticStatus(name=f"{self.get_name()}: {c} chain", hardware_id="kinect_v2")
+            if silent[c] and not silent[self._other(c)]:
+                st.level, st.message = DiagnosticStatus.ERROR, (
+                    f"no {c} chain message for more than {self.get_parameter('chain_timeout_s').value} s; "
+                    "publishing the other chain only")
+            elif silent[c]:
+                st.level, st.message = DiagnosticStatus.WARN, "no input"
+            elif inp.status.get("calibrated") == "false":
+                st.level, st.message = DiagnosticStatus.WARN, "calibrating"
+            else:
+                st.level, st.message = DiagnosticStatus.OK, "ok"
+            r = inp.last
+            values = {
+                "profile": inp.status.get("profile", ""),
+                "rate_hz": f"{n / max(period, 1.0):.2f}",
+                "latency_ms_mean": f"{lat.mean():.2f}" if n else "",
+                "latency_ms_max": f"{lat.max():.2f}" if n else "",
+                "nis_mean": f"{np.mean(nis):.4g}" if nis else "",
+                "nis_dof": str(3 * inp.chain.n_obs),
+                "recoveries_covariance_repairs": str(r.repairs if r else 0),
+                "recoveries_reinits": str(r.reinits if r else 0),
+                "recoveries_rejected_updates": str(r.rejected_updates if r else 0),
+                "dropped_frames": str(r.dropped if r else 0),
+                "messages": str(inp.count),
+            }
+            for k in ("frames_in", "no_participant", "dropped_unknown_id", "dropped_non_finite"):
+                if k in inp.status:
+                    values[f"filter_{k}"] = inp.status[k]
+            st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+            arr.status.append(st)
+        out = DiagnosticStatus(name=f"{self.get_name()}: output", hardware_id="kinect_v2",
+                               level=DiagnosticStatus.OK, message="ok")
+        out.values = [KeyValue(key=k, value=str(v)) for k, v in self.out.items()]
+        arr.status.append(out)
+        self.pub_diag.publish(arr)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(MergerNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""What every node of this package shares: the main loop, parameter declaration, QoS."""
+from __future__ import annotations
+
+import sys
+from typing import Any, Callable
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Per-frame topics: reliable, deep enough for a calibration burst (a chain releases its whole
+#: calibration window at once) and for a slow subscriber to catch up.
+FRAME_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: Status topics: the latest one is kept for late joiners.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class StartupError(Exception):
+    """A node cannot start; ``str()`` is the one-line reason it logs before exiting 1."""
+
+
+def declare(node: Node, name: str, default: Any, description: str, **descriptor: Any) -> Any:
+    """Declare a parameter with a described ParameterDescriptor; return its value."""
+    node.declare_parameter(name, default, ParameterDescriptor(name=name, description=description, **descriptor))
+    return node.get_parameter(name).value
+
+
+def run(node_factory: Callable[[], Node], args: list[str] | None = None, logger_name: str = "kinect_ukf") -> int:
+    """Init rclpy, build the node, spin until Ctrl-C / SIGTERM or ``node.done``, shut down.
+
+    Returns the exit code: 0 on a clean shutdown, ``node.exit_code`` if the node set one,
+    1 if the node could not start (:class:`StartupError`, logged as one error line).
+    """
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        while rclpy.ok() and not getattr(node, "done", False):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        code = int(getattr(node, "exit_code", 0))
+    except StartupError as exc:
+        rclpy.logging.get_logger(logger_name).error(str(exc))
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,122 @@
+"""Helpers for the ROS tests: isolated DDS domains, node processes, an in-test probe node.
+
+Every test gets its own ROS_DOMAIN_ID (from the pid and a counter) with
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so parallel runs do not cross-talk. Node
+processes are real console scripts / ``python -m`` modules over real DDS; the fixtures
+in conftest_ros.py stop them (SIGINT, then kill) in teardown.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = REPO / "data" / "Ges01_wavehand.csv"
+_counter = itertools.count()
+
+
+def unique_domain_id() -> int:
+    """A ROS domain id (1..100) unique to this process and call (Fast DDS on Linux: 0..101 usable)."""
+    return (os.getpid() * 7 + next(_counter) * 13) % 100 + 1
+
+
+def ros_env(domain_id: int, extra: dict | None = None) -> dict:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    if extra:
+        env.update(extra)
+    return env
+
+
+class Procs:
+    """Node processes started by a test; :meth:`stop` ends them all (SIGINT, wait, kill)."""
+
+    def __init__(self, env: dict, log_dir: Path) -> None:
+        self.env = env
+        self.log_dir = Path(log_dir)
+        self.procs: list[tuple[str, subprocess.Popen, Path]] = []
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        log = self.log_dir / f"{name}.log"
+        f = open(log, "wb")
+        p = subprocess.Popen(cmd, env=self.env, stdout=f, stderr=subprocess.STDOUT, cwd=str(REPO))
+        f.close()
+        self.procs.append((name, p, log))
+        return p
+
+    def start_graph(self, specs) -> None:
+        from kinect_ukf_ros.cli.launch_cmd import node_command
+
+        for spec in specs:
+            self.start(spec.name, node_command(spec))
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {n} (rc={p.poll()}) ---\n{log.read_text(errors='replace')[-3000:]}"
+                         for n, p, log in self.procs)
+
+    def stop(self, timeout_s: float = 5.0) -> dict[str, int]:
+        from kinect_ukf_ros.cli.launch_cmd import stop_nodes
+
+        stop_nodes([p for _, p, _ in self.procs], timeout_s=timeout_s)
+        return {n: p.returncode for n, p, _ in self.procs}
+
+
+class Probe:
+    """An rclpy node inside the test process (own Context), collecting messages."""
+
+    def __init__(self, domain_id: int, name: str = "test_probe") -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list] = {}
+
+    def subscribe(self, msg_type, topic: str, qos=None) -> list:
+        from kinect_ukf_ros.ros.node_util import FRAME_QOS
+
+        box = self.received.setdefault(topic, [])
+        self.node.create_subscription(msg_type, topic, box.append, qos or FRAME_QOS)
+        return box
+
+    def spin_until(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return bool(predicate())
+
+    def call(self, srv_type, name: str, request, timeout_s: float = 5.0):
+        client = self.node.create_client(srv_type, name)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                raise TimeoutError(f"service {name} not available")
+            future = client.call_async(request)
+            self.spin_until(future.done, timeout_s)
+            if not future.done():
+                raise TimeoutError(f"service {name} did not answer")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        try:
+            self.executor.shutdown()
+            self.node.destroy_node()
+        finally:
+            self.rclpy.try_shutdown(context=self.context)
+
+
+def python_module_cmd(module: str, *ros_args: str) -> list[str]:
+    return [sys.executable, "-m", module, *ros_args]

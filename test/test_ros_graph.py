@@ -1,0 +1,58 @@
+"""The whole graph as four processes over real DDS equals the offline pipeline."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest_ros import requires_rclpy
+from ros_helpers import SHIPPED
+
+pytestmark = requires_rclpy
+
+
+def offline(path, exercise):
+    from kinect_ukf_ros.core.pipeline import filter_recording
+    from kinect_ukf_ros.io import read_recording
+
+    rec = read_recording(path)
+    times, pos, states = rec.main_participant(lost_after_s=0.5)
+    return rec, filter_recording(times, pos, states, exercise, parallel=False)
+
+
+def test_replayed_graph_reproduces_offline_filter(ros_procs, ros_probe):
+    from sensor_msgs.msg import JointState
+
+    from kinect_ukf_ros.ros import graph
+
+    rec, expected = offline(SHIPPED, "US")
+    joint_states = ros_probe.subscribe(JointState, graph.JOINT_STATES_TOPIC)
+    lengths = ros_probe.subscribe(JointState, graph.LINK_LENGTHS_TOPIC)
+    specs = graph.graph_nodes(exercise="US", source="replay", replay_file=SHIPPED, rate=1.0,
+                              extra={graph.DRIVER_NAME: {"end_grace_s": 0.5}}, wait_for_topics=(graph.JOINT_STATES_TOPIC, graph.LINK_LENGTHS_TOPIC))
+    ros_procs.start_graph(specs)
+    n = len(expected.table)
+    assert n > 100
+    ok = ros_probe.spin_until(lambda: len(joint_states) >= n and len(lengths) >= n,
+                              timeout_s=rec.duration_s + 15.0)
+    assert ok, f"{len(joint_states)} of {n} frames came out"
+    ros_probe.spin_until(lambda: False, 0.3)  # nothing more may come
+    assert len(joint_states) == n
+
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in joint_states]
+    assert stamps == sorted(stamps) and len(set(stamps)) == n
+    cols = {c: i for i, c in enumerate(expected.columns)}
+    names = list(joint_states[0].name)
+    got_pos = np.array([m.position for m in joint_states])
+    got_vel = np.array([m.velocity for m in joint_states])
+    want_pos = expected.table[:, [cols[d] for d in names]]
+    want_vel = expected.table[:, [cols[f"{d}_vel"] for d in names]]
+    np.testing.assert_allclose(got_pos, want_pos, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got_vel, want_vel, rtol=0, atol=1e-6)
+    link_names = list(lengths[0].name)
+    np.testing.assert_allclose(np.array([m.position for m in lengths]),
+                               expected.table[:, [cols[k] for k in link_names]], rtol=0, atol=1e-6)
+    # The stamps carry the recording's timing: stamp_i - stamp_0 = t_i - t_0 (rate 1).
+    t = expected.table[:, 0]
+    np.testing.assert_allclose((np.array(stamps) - stamps[0]) * 1e-9, t - t[0], atol=2e-9)
+    codes = ros_procs.stop()
+    assert all(c == 0 for c in codes.values()), codes
