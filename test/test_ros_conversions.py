@@ -1,0 +1,139 @@
+"""Message conversions (no DDS): skeleton MarkerArrays and chain-state JointStates."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest_ros import requires_rclpy
+
+pytestmark = requires_rclpy
+
+
+def make_frame(seed=0, n_bodies=2):
+    from kinect_ukf_ros.core.skeleton import N_JOINTS, Body, Frame
+
+    rng = np.random.default_rng(seed)
+    bodies = []
+    for b in range(n_bodies):
+        pos = rng.normal(size=(N_JOINTS, 3))
+        states = rng.integers(0, 3, size=N_JOINTS)
+        q = rng.normal(size=(N_JOINTS, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        q[[3, 15, 19, 21, 22, 23, 24]] = np.nan  # leaf joints: no orientation
+        bodies.append(Body(tracking_id=72057594037928000 + 7 * b, positions_m=pos, states=states,
+                           orientations_wxyz=q))
+    return Frame(time_s=0.0, bodies=bodies)
+
+
+def test_frame_round_trip_keeps_positions_states_orientations_and_ids():
+    from kinect_ukf_ros.ros import conversions as conv
+
+    frame = make_frame()
+    stamp = conv.time_msg_from_ns(1_797_000_000_123_456_789)
+    msg = conv.markers_from_frame(frame, stamp, "depth_camera_link", body_indices=[0, 4])
+    assert msg.markers[0].action == msg.markers[0].DELETEALL  # carries the stamp even with no body
+    joint_markers = msg.markers[1:]
+    assert {m.id for m in joint_markers} == {b * 100 + j for b in (0, 4) for j in range(25)}
+    assert all(m.type == m.SPHERE and m.header.frame_id == "depth_camera_link" for m in joint_markers)
+    back = conv.frame_from_markers(msg, origin_ns=1_797_000_000_000_000_000)
+    assert back.stamp_ns == 1_797_000_000_123_456_789
+    assert back.frame.time_s == pytest.approx(0.123456789, abs=1e-12)
+    assert back.body_indices == [0, 4]
+    assert (back.dropped_unknown_id, back.dropped_non_finite) == (0, 0)
+    for a, b in zip(frame.bodies, back.frame.bodies):
+        assert a.tracking_id == b.tracking_id
+        np.testing.assert_array_equal(a.positions_m, b.positions_m)
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.orientations_wxyz, b.orientations_wxyz)  # NaN where unknown
+
+
+def test_empty_frame_still_has_its_stamp():
+    from kinect_ukf_ros.core.skeleton import Frame
+    from kinect_ukf_ros.ros import conversions as conv
+
+    msg = conv.markers_from_frame(Frame(0.0, []), conv.time_msg_from_ns(5_000_000_001))
+    back = conv.frame_from_markers(msg)
+    assert back.stamp_ns == 5_000_000_001 and back.frame.bodies == []
+
+
+def test_unknown_ids_and_nan_poses_are_dropped_and_counted():
+    from kinect_ukf_ros.ros import conversions as conv
+
+    msg = conv.markers_from_frame(make_frame(n_bodies=1), conv.time_msg_from_ns(1))
+    msg.markers[1].id = 40          # joint index 40: not a Kinect v2 joint
+    msg.markers[2].pose.position.x = float("nan")
+    back = conv.frame_from_markers(msg)
+    assert back.dropped_unknown_id == 1 and back.dropped_non_finite == 1
+    body = back.frame.bodies[0]
+    assert np.isnan(body.positions_m[[0, 1]]).all() and (body.states[[0, 1]] == 0).all()
+    assert np.isfinite(body.positions_m[2:]).all()
+
+
+def test_foreign_markers_without_state_are_tracked_and_azure_joints_are_mapped():
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from kinect_ukf_ros.core.skeleton import JOINT_INDEX
+    from kinect_ukf_ros.ros import conversions as conv
+
+    def azure_marker(body_id, joint, xyz):
+        m = Marker()
+        m.header.frame_id = "depth_camera_link"
+        m.header.stamp = conv.time_msg_from_ns(42)
+        m.id = body_id * 100 + joint
+        m.type = Marker.SPHERE
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = xyz
+        m.pose.orientation.w = 1.0
+        m.color.a = 1.0
+        return m
+
+    msg = MarkerArray(markers=[azure_marker(3, 0, (0.1, 0.2, 2.0)),    # PELVIS
+                               azure_marker(3, 26, (0.0, -0.6, 2.1)),  # HEAD
+                               azure_marker(3, 27, (0.0, -0.6, 2.0)),  # NOSE: no Kinect v2 joint
+                               azure_marker(3, 40, (0.0, 0.0, 2.0))])  # not an Azure joint
+    back = conv.frame_from_markers(msg, convention="azure_k4abt")
+    (body,) = back.frame.bodies
+    assert body.tracking_id == 3 and back.dropped_unknown_id == 1
+    # Azure depth camera (x right, y down, z forward) -> Kinect v2 camera space (x left, y up).
+    np.testing.assert_allclose(body.positions_m[JOINT_INDEX["spine_base"]], (-0.1, -0.2, 2.0))
+    np.testing.assert_allclose(body.positions_m[JOINT_INDEX["head"]], (0.0, 0.6, 2.1))
+    assert body.states[JOINT_INDEX["head"]] == 2 and body.usable().sum() == 2
+    # Read in the Kinect v2 convention, the same foreign markers count as tracked joints 0 and 26->unknown.
+    back2 = conv.frame_from_markers(msg)
+    assert back2.frame.bodies[0].states[0] == 2 and back2.dropped_unknown_id == 3
+
+
+def test_chain_state_message_round_trip_is_exact():
+    from kinect_ukf_ros.core.chain_filter import StepResult
+    from kinect_ukf_ros.core.chains import get_chain
+    from kinect_ukf_ros.ros import conversions as conv
+
+    rng = np.random.default_rng(3)
+    for name in ("lower", "upper"):
+        chain = get_chain(name)
+        r = StepResult(chain=name, time_s=1.5, positions_m=rng.normal(size=(chain.n_obs, 3)),
+                       angles_rad=rng.normal(size=len(chain.dof_names)),
+                       velocities_rad_s=rng.normal(size=len(chain.dof_names)),
+                       lengths_m=rng.uniform(0.1, 0.5, len(chain.link_names)), root_velocity_m_s=rng.normal(size=3),
+                       nis=12.25, n_observed=7, predict_only=False, repairs=1, reinits=2, dropped=3,
+                       rejected_updates=4, profile="US")
+        msg = conv.state_msg_from_result(r, chain, conv.time_msg_from_ns(1_500_000_000))
+        back = conv.result_from_state_msg(msg, chain, "US")
+        for field in ("positions_m", "angles_rad", "velocities_rad_s", "lengths_m", "root_velocity_m_s"):
+            np.testing.assert_array_equal(getattr(back, field), getattr(r, field))
+        assert (back.nis, back.n_observed, back.predict_only, back.repairs, back.reinits, back.dropped,
+                back.rejected_updates) == (12.25, 7, False, 1, 2, 3, 4)
+        assert back.time_s == 1.5
+
+
+def test_profile_parameter_names_round_trip_and_digit_names_are_mapped():
+    from kinect_ukf_ros.core.profiles import load_profiles, profile_from_dict
+    from kinect_ukf_ros.ros import profile_params as pp
+
+    profiles = load_profiles()
+    flat = pp.flatten_profiles(profiles)
+    assert "profiles.ex_2MS.lower.knee_angle" in flat and "profiles.US.upper.elbow_angle" in flat
+    assert not any(name.split(".")[1][0].isdigit() for name in flat)  # valid `-p` tokens
+    back = pp.unflatten_profiles(flat)
+    assert back == profiles
+    for name, d in back.items():
+        assert profile_from_dict(name, d) == profile_from_dict(name, profiles[name])
