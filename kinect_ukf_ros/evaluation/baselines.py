@@ -139,11 +139,15 @@ class OneEuroParams:
     d_cutoff_hz: float = 1.0
 
 
-#: A tuned setting for Kinect v2 skeletons at 30 Hz. Chosen by a grid search over
-#: min cutoff {0.5, 1, 1.5, 2, 3, 4} Hz and beta {0, 0.5, 1.5, 5, 10, 20} s/m minimising
-#: position RMSE on simulated recordings whose seeds are *not* among the evaluation
-#: seeds (:func:`kinect_ukf_ros.evaluation.compare.tune_one_euro` re-runs it).
-ONE_EURO_TUNED = OneEuroParams(min_cutoff_hz=1.0, beta=5.0, d_cutoff_hz=1.0)
+#: A tuned setting for Kinect v2 skeletons at 30 Hz: the grid point (min cutoff
+#: {0.5, 1, 2, 4, 6, 8} Hz x beta {0, 1.5, 5, 20, 50, 100} s/m, derivative cutoff 1 Hz)
+#: with the lowest mean position RMSE on four 20 s simulated recordings, one per
+#: exercise, seeds 100-103 (never evaluation seeds):
+#: ``compare.tune_one_euro([simulate(ex, 20, 100 + i) for i, ex in enumerate(EXERCISES)])``
+#: gave 26.2 mm at (8 Hz, 50). The optimum sits at the least-smoothing corner of the
+#: grid: the simulated Kinect errors are dominated by slow link-length errors, which a
+#: low-pass filter cannot remove.
+ONE_EURO_TUNED = OneEuroParams(min_cutoff_hz=8.0, beta=50.0, d_cutoff_hz=1.0)
 
 
 def _smoothing_factor(dt_s: np.ndarray, cutoff_hz: np.ndarray) -> np.ndarray:

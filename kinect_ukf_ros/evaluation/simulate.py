@@ -30,6 +30,38 @@ from .corruption import CorruptionConfig, Corrupted, corrupt
 from .trajectories import EXERCISES, Motion, make_motion
 
 FLOOR_Y_M = -0.80
+
+#: Anatomical limits (deg) of the truth's DOFs, by DOF name with ``{s}`` for the side.
+#: From the US VA rating schedule (38 CFR 4.71, plates I-II; facts.md): hip flexion
+#: 0-125 / extension 30, abduction 45 / adduction 25, internal rotation 40 / external
+#: 60; knee 0-140 (5 deg hyperextension tolerance); ankle dorsiflexion 20 / plantarflexion
+#: 45; shoulder flexion 180 / extension 50, abduction 180 / adduction 30, rotation 90 both
+#: ways; elbow 0-145. Spine, neck, pelvis tilt and list, clavicles and ankle toe-in are not
+#: in the schedule: +-45, +-45, +-30 and +-30 deg are this project's assumptions. The root
+#: rotations (heading) are free.
+ANATOMICAL_RANGES_DEG: dict[str, tuple[float, float]] = {
+    "hip_{s}_flexion": (-30, 125), "hip_{s}_abduction": (-25, 45), "hip_{s}_rotation": (-60, 40),
+    "knee_{s}_flexion": (-5, 140), "ankle_{s}_flexion": (-45, 20), "ankle_{s}_rotation": (-30, 30),
+    "shoulder_{s}_flexion": (-50, 180), "shoulder_{s}_abduction": (-30, 180),
+    "shoulder_{s}_rotation": (-90, 90), "elbow_{s}_flexion": (0, 145),
+    "sternoclavicular_{s}_flexion": (-30, 30), "sternoclavicular_{s}_abduction": (-30, 30),
+    "sternoclavicular_{s}_rotation": (-30, 30),
+    "pelvis_flexion": (-30, 30), "pelvis_abduction": (-30, 30),
+    "spine_base_flexion": (-45, 45), "spine_base_abduction": (-45, 45),
+    "spine_mid_flexion": (-45, 45), "spine_mid_abduction": (-45, 45), "spine_mid_rotation": (-45, 45),
+    "spine_shoulder_flexion": (-45, 45), "spine_shoulder_abduction": (-45, 45),
+    "spine_shoulder_rotation": (-45, 45),
+    "neck_flexion": (-45, 45), "neck_abduction": (-45, 45), "neck_rotation": (-45, 45),
+}
+
+
+def anatomical_range_deg(dof: str) -> tuple[float, float] | None:
+    """The limits (deg) of a DOF, or None for the free root rotations."""
+    for pattern, rng in ANATOMICAL_RANGES_DEG.items():
+        for side in ("left", "right"):
+            if pattern.format(s=side) == dof:
+                return rng
+    return None
 #: Iliac crest height as a fraction of body height (assumption; for the 2MS target).
 ILIAC_CREST_H = 0.595
 #: Central-difference step for the truth's velocities (s).

@@ -256,9 +256,11 @@ class UpAndGo(Motion):
     """Rise from a chair, walk 2.44 m towards the sensor, turn, return and sit (SFT 8-foot
     up-and-go), repeated while the recording lasts, with 2-4 s seated between trials.
 
-    Walking speed 1.1-1.35 m/s (younger) or 0.65-0.95 m/s (elderly); step length
-    0.60-0.70 m or 0.42-0.52 m; 180-degree turns of 0.9-1.3 s or 1.3-1.9 s, stepping in
-    place.
+    The test is done "as quickly as possible": walking speed 1.5-1.9 m/s (younger) or
+    0.9-1.25 m/s (elderly); step length 0.65-0.80 m or 0.45-0.55 m; 180-degree turns of
+    0.6-0.9 s or 0.9-1.4 s, stepping in place. Test times come out at about 5.5-6.5 s
+    (younger) and 8.5-10 s (elderly: slow movers, the SFT's normal range running from
+    4.4 s in the early 60s to about 8 s past 90).
     """
 
     exercise = "8FUAG"
@@ -270,16 +272,16 @@ class UpAndGo(Motion):
         self.seat_shank = -np.radians(rng.uniform(3, 12))
         self.lean = np.radians(rng.uniform(30, 40))
         old = self.old
-        self.speed = rng.uniform(0.65, 0.95) if old else rng.uniform(1.1, 1.35)
-        step = rng.uniform(0.42, 0.52) if old else rng.uniform(0.60, 0.70)
+        self.speed = rng.uniform(0.9, 1.25) if old else rng.uniform(1.5, 1.9)
+        step = rng.uniform(0.45, 0.55) if old else rng.uniform(0.65, 0.80)
         self.cadence = self.speed / step  # steps per second
         self.trials = []
         t = self.calibration_s + rng.uniform(0.3, 0.6)
         while t < self.duration_s:
-            rise = rng.uniform(1.3, 1.9) if old else rng.uniform(0.9, 1.2)
-            turn = rng.uniform(1.3, 1.9) if old else rng.uniform(0.9, 1.3)
-            sit = rng.uniform(1.4, 2.0) if old else rng.uniform(1.0, 1.3)
-            acc = 0.6 if old else 0.45
+            rise = rng.uniform(1.0, 1.5) if old else rng.uniform(0.7, 0.95)
+            turn = rng.uniform(0.9, 1.4) if old else rng.uniform(0.6, 0.9)
+            sit = rng.uniform(1.0, 1.5) if old else rng.uniform(0.8, 1.0)
+            acc = 0.5 if old else 0.35
             walk = self.distance_m / self.speed
             tr = {"rise_start_s": t, "standing_s": t + rise}
             tr["walk_out_start_s"] = tr["standing_s"] - 0.1
@@ -331,10 +333,11 @@ class UpAndGo(Motion):
             ph = phase + offset
             thigh = 0.17 + 0.35 * np.cos(2 * np.pi * ph)
             knee = 0.10 + 0.95 * _circ_bump(ph, 0.72, 0.11) + 0.25 * _circ_bump(ph, 0.12, 0.07)
-            foot = 0.20 * _circ_bump(ph, 0.0, 0.10) - 0.30 * _circ_bump(ph, 0.62, 0.08)
+            # ankle: dorsiflexion in late stance, plantarflexion at push-off (rad, from neutral)
+            ankle = 0.10 * _circ_bump(ph, 0.45, 0.10) - 0.30 * _circ_bump(ph, 0.62, 0.08)
             ch[f"thigh_{side}"] += amp * thigh
             ch[f"shank_{side}"] += amp * (thigh - knee)
-            ch[f"foot_{side}"] += amp * foot
+            ch[f"foot_{side}"] += amp * (thigh - knee + ankle)
             other = "left" if side == "right" else "right"
             ch[f"shoulder_{other}_flexion"] += amp * 0.25 * np.cos(2 * np.pi * ph)
         ch["pelvis_list"] += amp * 0.04 * np.cos(4 * np.pi * phase)
@@ -379,7 +382,7 @@ class UnipedalStance(Motion):
         ls, ss = self.lifted, self.stance
         ch[f"thigh_{ls}"] += self.thigh * w
         ch[f"shank_{ls}"] += (self.thigh - self.knee) * w
-        ch[f"foot_{ls}"] -= 0.3 * w
+        ch[f"foot_{ls}"] += (self.thigh - self.knee - 0.2) * w  # foot hangs, slightly plantar-flexed
         # weight shift over the stance foot, balance sway at the ankle and hip
         ch[f"hip_{ss}_abduction"] -= 0.07 * w
         ch[f"hip_{ls}_abduction"] += 0.04 * w

@@ -1,0 +1,157 @@
+"""``kinect-ukf evaluate``: the UKF against the filters people use instead, on simulated
+recordings with known truth.
+
+Each seed gives one simulated recording per exercise (``kinect-ukf simulate``'s
+defaults, or its heavy faults with ``--faults``); every method filters the same frames;
+metrics skip the first second (30 frames, the UKF's calibration window) for all methods
+and are averaged over the seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
+
+#: Columns of the printed table: (metric key, header, format).
+TABLE = (
+    ("rmse_mm", "RMSE mm", "{:8.1f}"),
+    ("rmse_trunk_mm", "trunk", "{:6.1f}"),
+    ("rmse_arms_mm", "arms", "{:6.1f}"),
+    ("rmse_legs_mm", "legs", "{:6.1f}"),
+    ("rmse_feet_mm", "feet", "{:6.1f}"),
+    ("knee_rmse_deg", "knee deg", "{:8.1f}"),
+    ("hip_rmse_deg", "hip deg", "{:7.1f}"),
+    ("elbow_rmse_deg", "elbow deg", "{:9.1f}"),
+    ("length_sd_mm", "len SD mm", "{:9.1f}"),
+    ("shank_sd_mm", "shank SD", "{:8.1f}"),
+    ("p99_mm", "p99 mm", "{:7.1f}"),
+    ("max_mm", "max mm", "{:7.1f}"),
+    ("lag_ms", "lag ms", "{:7.1f}"),
+    ("jerk_m2_s6", "jerk m2/s6", "{:10.3g}"),
+)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "evaluate", help="compare the UKF with raw, Kinect SDK (Holt), One Euro and Butterworth on simulated tests",
+        description=__doc__.split("\n\n")[0].split(": ", 1)[1],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--exercise", nargs="+", choices=EXERCISES, default=list(EXERCISES), help="exercises")
+    p.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3], help="simulation seeds")
+    p.add_argument("--seconds", type=float, default=30.0, help="length of each recording (s)")
+    p.add_argument("--faults", action="store_true", help="simulate with the heavy faults on")
+    p.add_argument("--filterpy", action="store_true",
+                   help="also run the same UKF through stock filterpy (method ukf_filterpy; slow)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--plot", metavar="FILE", help="write a bar-chart summary (PNG/PDF/SVG)")
+    p.set_defaults(func=run)
+
+
+def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=None) -> dict:
+    """``{exercise: {method: averaged metrics}}`` over ``seeds``."""
+    from ..evaluation.compare import METHODS, average, evaluate_simulation
+    from ..evaluation.corruption import CorruptionConfig
+    from ..evaluation.simulate import simulate
+
+    cfg = CorruptionConfig.faults() if faults else CorruptionConfig.default()
+    methods = METHODS + (("ukf_filterpy",) if filterpy else ())
+    out = {}
+    for ex in exercises:
+        runs = []
+        for seed in seeds:
+            runs.append(evaluate_simulation(simulate(ex, seconds, seed, cfg), methods))
+            if progress:
+                progress(ex, seed)
+        out[ex] = average(runs)
+    return out
+
+
+def checks(results: dict) -> list[tuple[str, bool, str]]:
+    """The issue's acceptance statements, each with pass/fail and the numbers."""
+    rows = []
+    for ex, r in results.items():
+        u = r["ukf"]
+        for m in ("raw", "holt", "one_euro"):
+            rows.append((f"{ex}: ukf RMSE < {m}", u["rmse_mm"] < r[m]["rmse_mm"],
+                         f"{u['rmse_mm']:.1f} vs {r[m]['rmse_mm']:.1f} mm"))
+            rows.append((f"{ex}: ukf length SD < {m}", u["length_sd_mm"] < r[m]["length_sd_mm"],
+                         f"{u['length_sd_mm']:.2f} vs {r[m]['length_sd_mm']:.2f} mm"))
+        ratio = u["length_sd_mm"] / r["raw"]["length_sd_mm"]
+        rows.append((f"{ex}: ukf length SD <= 10% of raw", ratio <= 0.10, f"{100 * ratio:.1f} %"))
+        rows.append((f"{ex}: ukf knee flexion RMSE <= 5 deg", u["knee_rmse_deg"] <= 5.0, f"{u['knee_rmse_deg']:.1f} deg"))
+        rows.append((f"{ex}: ukf hip flexion RMSE <= 5 deg", u["hip_rmse_deg"] <= 5.0, f"{u['hip_rmse_deg']:.1f} deg"))
+        rows.append((f"{ex}: ukf lag <= one_euro lag", u["lag_ms"] <= r["one_euro"]["lag_ms"],
+                     f"{u['lag_ms']:.1f} vs {r['one_euro']['lag_ms']:.1f} ms"))
+    return rows
+
+
+def format_table(results: dict) -> str:
+    lines = []
+    head = f"{'method':<15}" + " ".join(h.rjust(len(f.format(0.0))) for _, h, f in TABLE)
+    for ex, r in results.items():
+        lines.append(f"== {ex}")
+        lines.append(head)
+        for method, v in r.items():
+            if method == "truth":
+                continue
+            lines.append(f"{method:<15}" + " ".join(f.format(v[k]) for k, _, f in TABLE))
+        lines.append(f"{'(truth)':<15}" + " " * (len(head) - 15 - 11) + f"{r['truth']['jerk_m2_s6']:10.3g}")
+        lines.append("")
+    lines.append("checks:")
+    for name, ok, numbers in checks(results):
+        lines.append(f"  {'PASS' if ok else 'FAIL'}  {name}: {numbers}")
+    return "\n".join(lines)
+
+
+def plot(results: dict, path: str) -> None:
+    """Grouped bars of RMSE, link-length SD, knee/hip angle RMSE and lag per exercise."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    panels = (("rmse_mm", "position RMSE (mm)"), ("length_sd_mm", "link-length SD (mm)"),
+              ("angle_rmse_deg", "knee+hip flexion RMSE (deg)"), ("lag_ms", "lag (ms)"))
+    exercises = list(results)
+    methods = [m for m in results[exercises[0]] if m != "truth"]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7))
+    width = 0.8 / len(methods)
+    for ax, (key, title) in zip(axes.ravel(), panels):
+        for k, m in enumerate(methods):
+            vals = [results[ex][m][key] for ex in exercises]
+            ax.bar(np.arange(len(exercises)) + k * width, vals, width, label=m)
+        ax.set_xticks(np.arange(len(exercises)) + 0.4 - width / 2, exercises)
+        ax.set_title(title)
+        if key == "length_sd_mm":
+            ax.set_yscale("log")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("kinect-ukf evaluate: simulated Kinect v2 recordings (first second skipped)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run(args) -> int:
+    from ..core.errors import UserError
+
+    if not args.seconds >= 3.0:
+        raise UserError(f"--seconds {args.seconds}: need at least 3 s (1 s calibration, then the test)")
+
+    def progress(ex, seed):
+        if not args.json:
+            print(f"  {ex} seed {seed} done", file=sys.stderr)
+
+    results = evaluate(args.exercise, args.seeds, args.seconds, args.faults, args.filterpy, progress)
+    if args.json:
+        print(json.dumps(results, allow_nan=True))
+    else:
+        print(f"exercises {' '.join(args.exercise)}; seeds {' '.join(map(str, args.seeds))}; "
+              f"{args.seconds:g} s each; {'heavy faults' if args.faults else 'default Kinect corruption'}; "
+              "metrics skip the first 30 frames (1 s calibration) for every method; means over seeds")
+        print(format_table(results))
+    if args.plot:
+        plot(results, args.plot)
+    return 0

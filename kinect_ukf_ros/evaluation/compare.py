@@ -1,0 +1,121 @@
+"""Filter simulated recordings with the UKF and the baselines, and score them all.
+
+Every method sees the same delivered frames (``Simulation.observed``) and is scored
+against the truth at those frames (dropped frames are left out for all), with the first
+:data:`~.metrics.SKIP_FRAMES` frames (1 s, the UKF's calibration window) skipped.
+
+Methods: ``raw``, ``holt`` (Kinect SDK joint filter), ``one_euro`` (Pose2Sim's defaults),
+``one_euro_tuned`` (:data:`~.baselines.ONE_EURO_TUNED`), ``butterworth`` (6 Hz zero lag,
+offline), ``ukf`` (this project: ``core.pipeline.filter_recording``, the paper's profile
+of the exercise) and optionally ``ukf_filterpy`` (the same model through stock filterpy,
+the core's reference engine; slow, so off by default).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.skeleton import JOINT_NAMES, N_JOINTS
+from . import baselines, metrics
+from .simulate import Simulation
+
+METHODS = ("raw", "holt", "one_euro", "one_euro_tuned", "butterworth", "ukf")
+
+
+def _baseline(name: str):
+    return {
+        "raw": baselines.raw_filter,
+        "holt": baselines.holt_filter,
+        "one_euro": baselines.one_euro_filter,
+        "one_euro_tuned": lambda t, p, s: baselines.one_euro_filter(t, p, s, baselines.ONE_EURO_TUNED),
+        "butterworth": baselines.butterworth_filter,
+    }[name]
+
+
+def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast") -> tuple[np.ndarray, dict]:
+    """Filter the delivered frames with the project's UKF.
+
+    Returns
+    -------
+    positions_m : ndarray, shape (M, 25, 3)
+        Merged estimate at each delivered frame (NaN for unmodelled joints).
+    angles_rad : dict of str -> ndarray (M,)
+        Every DOF of both chains.
+    """
+    from ..core.pipeline import filter_recording
+
+    obs = sim.observed
+    result = filter_recording(obs.times_s, obs.positions_m, obs.states, sim.exercise, parallel=parallel,
+                              engine=engine)
+    cols = {c: i for i, c in enumerate(result.columns)}
+    table = result.table
+    m = len(obs.times_s)
+    if len(table) != m or not np.allclose(table[:, 0], obs.times_s):
+        # align by time (the pipeline returns one row per frame it filtered)
+        rows = np.searchsorted(table[:, 0], obs.times_s)
+        rows = np.clip(rows, 0, len(table) - 1)
+        table = table[rows]
+    pos = np.full((m, N_JOINTS, 3), np.nan)
+    for j, name in enumerate(JOINT_NAMES):
+        if f"{name}_x" in cols:
+            i = cols[f"{name}_x"]
+            pos[:, j] = table[:, i:i + 3]
+    angles = {name: table[:, cols[name]] for name in sim.truth.angles_rad if name in cols}
+    return pos, angles
+
+
+def evaluate_simulation(sim: Simulation, methods=METHODS, parallel: bool = False) -> dict[str, dict]:
+    """Metrics of every method on one simulation: ``{method: metrics.summarise(...)}``.
+
+    Angle measures: the UKF's own DOF outputs against the truth's DOF angles; the
+    position-only methods' angles by vector geometry (``metrics.geometric_angles_rad``)
+    against the same geometry on the true positions. The UKF's geometric angles are
+    reported too (``angle_geom_rmse_deg``).
+    """
+    obs = sim.observed
+    idx = obs.frame_index
+    truth_m = sim.truth.positions_m[idx]
+    truth_geom = metrics.geometric_angles_rad(truth_m)
+    truth_dof = {k: v[idx] for k, v in sim.truth.angles_rad.items()}
+    out: dict[str, dict] = {}
+    for method in methods:
+        if method in ("ukf", "ukf_filterpy"):
+            est, dof = run_ukf(sim, parallel=parallel, engine="filterpy" if method == "ukf_filterpy" else "fast")
+            res = metrics.summarise(obs.times_s, est, truth_m, {k: dof[k] for k in metrics.ANGLE_MEASURES},
+                                    {k: truth_dof[k] for k in metrics.ANGLE_MEASURES})
+            geom = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
+            res["angle_geom_rmse_deg"] = geom["angle_rmse_deg"]
+        else:
+            est = _baseline(method)(obs.times_s, obs.positions_m, obs.states)
+            res = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
+            res["angle_geom_rmse_deg"] = res["angle_rmse_deg"]
+        out[method] = res
+    out["truth"] = {"jerk_m2_s6": metrics.mean_squared_jerk(truth_m, obs.times_s)}
+    return out
+
+
+def average(results: list[dict[str, dict]]) -> dict[str, dict]:
+    """Mean of each metric over several simulations (same methods)."""
+    out: dict[str, dict] = {}
+    for method in results[0]:
+        keys = results[0][method].keys()
+        out[method] = {k: float(np.nanmean([r[method][k] for r in results])) for k in keys}
+    return out
+
+
+def tune_one_euro(sims: list[Simulation], min_cutoffs_hz=(0.5, 1.0, 2.0, 4.0, 6.0, 8.0),
+                  betas=(0.0, 1.5, 5.0, 20.0, 50.0, 100.0)) -> tuple[baselines.OneEuroParams, float]:
+    """Grid search of the One Euro parameters minimising mean position RMSE (mm) over
+    ``sims`` (use seeds that are not evaluation seeds). Returns (params, rmse_mm)."""
+    best = (None, np.inf)
+    for fc in min_cutoffs_hz:
+        for beta in betas:
+            p = baselines.OneEuroParams(fc, beta, 1.0)
+            errs = []
+            for sim in sims:
+                obs = sim.observed
+                est = baselines.one_euro_filter(obs.times_s, obs.positions_m, obs.states, p)
+                errs.append(metrics.rmse(metrics.position_errors_m(est, sim.truth.positions_m[obs.frame_index])))
+            score = 1e3 * float(np.mean(errs))
+            if score < best[1]:
+                best = (p, score)
+    return best
