@@ -125,7 +125,7 @@ def test_sdk_state_outside_0_2(tmp_path, state, shown):
 
 def test_sdk_time_backwards(tmp_path):
     path = write_sdk(tmp_path, [sdk_fields(1000), sdk_fields(334333), sdk_fields(1)])
-    assert error_of(path) == f"{path}: line 3: time goes backwards (1 s after 334333 s)"
+    assert error_of(path) == f"{path}: line 3: time goes backwards (-9.99e-05 s after 0.0333333 s)"
 
 
 def test_sdk_implausible_coordinate(tmp_path):

@@ -85,11 +85,12 @@ def parse(path: Path | str, text: str) -> Recording:
     values = to_float_matrix(path, rows, line_numbers, COLUMN_NAMES)
     lines = np.asarray(line_numbers)
     ticks = values[:, 0]
-    check_times(path, lines, ticks)
+    with np.errstate(invalid="ignore"):
+        times_s = (ticks - ticks[0]) * TICK_S
+    check_times(path, lines, times_s)
     joints = values[:, 1:].reshape(-1, N_JOINTS, 4)
     positions_m = np.ascontiguousarray(joints[:, :, :3])
     states = check_joints(path, lines, positions_m, joints[:, :, 3])
-    times_s = (ticks - ticks[0]) * TICK_S
     frames = [
         Frame(time_s=float(t), bodies=[Body(0, positions_m[i], states[i])])
         for i, t in enumerate(times_s)

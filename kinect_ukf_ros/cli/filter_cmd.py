@@ -1,0 +1,222 @@
+"""``kinect-ukf filter``: filter a recording (or a folder of them) into a CSV of joint kinematics.
+
+Examples
+--------
+::
+
+    kinect-ukf filter data/Ges01_wavehand.csv --exercise US -o wavehand_filtered.csv
+    kinect-ukf filter recordings/ --exercise 2MS -o filtered/ --jobs 4
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+from ..core.errors import UserError
+from ..core.profiles import EXERCISES
+from ..io import FILTERED_SUFFIX, list_recordings, read_recording, write_table_csv
+
+
+@dataclass
+class FilterSummary:
+    """What one filtered file amounts to.
+
+    Attributes
+    ----------
+    input, output : Path
+    n_frames : int
+        Frames in the input.
+    n_rows : int
+        Rows written (frames with a repeated time are dropped by the filter).
+    duration_s : float
+        Recording length (s).
+    wall_s : float
+        Time spent reading, filtering and writing (s).
+    """
+
+    input: Path
+    output: Path
+    n_frames: int
+    n_rows: int
+    duration_s: float
+    wall_s: float
+
+    def line(self) -> str:
+        speed = f", {self.duration_s / self.wall_s:.1f}x real time" if self.wall_s > 0 else ""
+        dropped = f" ({self.n_frames - self.n_rows} dropped: repeated times)" if self.n_rows < self.n_frames else ""
+        return (f"{self.input}: {self.n_rows} frames{dropped}, {self.duration_s:.1f} s recorded, "
+                f"filtered in {self.wall_s:.1f} s{speed} -> {self.output}")
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, not {value}")
+    return value
+
+
+def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Make ``parser`` report option mistakes as one line on stderr (exit 2), without the usage."""
+    def error(message: str) -> None:
+        parser.exit(2, f"{parser.prog}: error: {' '.join(message.split())} (see --help)\n")
+
+    parser.error = error  # type: ignore[method-assign]
+    return parser
+
+
+def register(subparsers) -> None:
+    """Add the ``filter`` subcommand."""
+    p = subparsers.add_parser(
+        "filter",
+        help="filter a recording (or a folder of recordings) into joint kinematics (CSV)",
+        description="Filter the main participant of a skeleton recording with the two-chain UKF "
+                    "and write one CSV row per frame (joint positions, angles, angular velocities, "
+                    "link lengths, NIS). Input formats: the project CSV, NTU RGB+D .skeleton, "
+                    "the Kinect SDK dump (detected from the content).",
+    )
+    p.add_argument("input", metavar="INPUT", type=Path, help="recording file, or a folder of recordings")
+    p.add_argument("--exercise", required=True, choices=EXERCISES, help="exercise profile")
+    p.add_argument("-o", "--output", required=True, type=Path, metavar="OUTPUT",
+                   help="output CSV (for a folder INPUT: the output folder, created if missing; "
+                        f"outputs are named <input stem>{FILTERED_SUFFIX})")
+    p.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N",
+                   help="recordings filtered at once for a folder INPUT (default: CPU count)")
+    p.add_argument("--lost-after", type=float, default=0.5, metavar="SECONDS", dest="lost_after_s",
+                   help="how long the followed person may be out of view before the closest "
+                        "body is taken instead (default 0.5 s)")
+    p.set_defaults(func=run)
+    one_line_errors(p)
+
+
+def filter_file(input_path: Path, output_path: Path, exercise: str, parallel: bool = True,
+                progress_bar: bool = False, lost_after_s: float = 0.5) -> FilterSummary:
+    """Read, filter and write one recording.
+
+    Parameters
+    ----------
+    input_path : Path
+        Recording in any supported format (never written to).
+    output_path : Path
+        Output CSV; written to a temporary file beside it, then renamed over it.
+    exercise : str
+        Exercise profile name (``EXERCISES``).
+    parallel : bool
+        Run the two chains in two processes.
+    progress_bar : bool
+        Show a tqdm bar on stderr.
+    lost_after_s : float
+        Passed to :meth:`Recording.main_participant`.
+
+    Returns
+    -------
+    FilterSummary
+
+    Raises
+    ------
+    UserError
+        Bad input, output that would overwrite the input, unwritable output.
+    """
+    from ..core.pipeline import filter_recording
+
+    start = time.perf_counter()
+    if output_path.exists() and output_path.resolve() == input_path.resolve():
+        raise UserError(f"{output_path}: the output would overwrite the input")
+    recording = read_recording(input_path)
+    times_s, positions_m, states = recording.main_participant(lost_after_s=lost_after_s)
+    if not (states > 0).any():
+        raise UserError(f"{input_path}: nobody is in view in any frame")
+    bar = None
+    if progress_bar:
+        from tqdm import tqdm
+
+        bar = tqdm(total=2 * len(times_s), unit="frame", desc=input_path.name, leave=False,
+                   file=sys.stderr, dynamic_ncols=True)
+    try:
+        result = filter_recording(times_s, positions_m, states, exercise, parallel=parallel,
+                                  progress=None if bar is None else bar.update)
+    finally:
+        if bar is not None:
+            bar.close()
+    write_table_csv(output_path, list(result.columns), result.table)
+    return FilterSummary(input_path, output_path, len(times_s), len(result.table),
+                         recording.duration_s, time.perf_counter() - start)
+
+
+def _job(input_path: Path, output_path: Path, exercise: str, lost_after_s: float) -> tuple[bool, str]:
+    """Batch worker (spawned process): one file, one chain after the other (no nested pool)."""
+    try:
+        return True, filter_file(input_path, output_path, exercise, parallel=False,
+                                 lost_after_s=lost_after_s).line()
+    except UserError as exc:
+        return False, str(exc)
+    except Exception as exc:  # a bug: still one line, and the other files go on
+        return False, f"{input_path}: internal error: {type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
+def _run_folder(args: argparse.Namespace, tty: bool) -> int:
+    inputs = list_recordings(args.input)
+    out_dir: Path = args.output
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"{out_dir}: for a folder INPUT, -o must be a folder, and this is a file")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{out_dir}: cannot create the output folder: {exc.strerror or exc}") from None
+    start = time.perf_counter()
+    failures: list[str] = []
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(inputs), unit="file", desc="filter", disable=not tty, file=sys.stderr,
+               dynamic_ncols=True)
+    workers = min(args.jobs, len(inputs))
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        pending = {pool.submit(_job, p, out_dir / f"{p.stem}{FILTERED_SUFFIX}", args.exercise,
+                               args.lost_after_s) for p in inputs}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    ok, line = future.result()
+                    if not ok:
+                        failures.append(line)
+                        if tty:
+                            bar.write(f"kinect-ukf: error: {line}", file=sys.stderr)
+                    bar.update(1)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        finally:
+            bar.close()
+    if not tty:  # the bar did not show them; say them once, one line each
+        for line in failures:
+            print(f"kinect-ukf: error: {line}", file=sys.stderr)
+    n_ok = len(inputs) - len(failures)
+    print(f"{args.input}: filtered {n_ok} of {len(inputs)} recordings into {out_dir} "
+          f"in {time.perf_counter() - start:.1f} s with {workers} jobs"
+          + (f"; {len(failures)} failed" if failures else ""))
+    return 1 if failures else 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``kinect-ukf filter``; 0 on success, 1 if any file of a folder failed."""
+    tty = sys.stderr.isatty()
+    if args.input.is_dir():
+        return _run_folder(args, tty)
+    if not args.input.exists():
+        raise UserError(f"{args.input}: no such file or folder")
+    output: Path = args.output
+    if output.is_dir():
+        output = output / f"{args.input.stem}{FILTERED_SUFFIX}"
+    summary = filter_file(args.input, output, args.exercise, parallel=True, progress_bar=tty,
+                          lost_after_s=args.lost_after_s)
+    print(summary.line())
+    return 0

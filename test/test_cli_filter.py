@@ -1,0 +1,137 @@
+"""``kinect-ukf filter``: output equals the pipeline, atomic output, one-line errors, folders."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinect_ukf_ros.cli import main
+from kinect_ukf_ros.core.pipeline import filter_recording
+from kinect_ukf_ros.io import read_recording, read_table_csv
+from kinect_ukf_ros.io.atomic import atomic_open
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "data" / "Ges01_wavehand.csv"
+#: ``python -m kinect_ukf_ros.cli`` needs a cli/__main__.py, which the package lacks; this is the same.
+CLI = [sys.executable, "-c", "import sys; from kinect_ukf_ros.cli import main; sys.exit(main(sys.argv[1:]))"]
+
+
+def run_cli(*args: str | Path, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(CLI + [str(a) for a in args], capture_output=True, text=True, cwd=cwd, timeout=120)
+
+
+def short_copy(tmp_path: Path, name: str, n_lines: int) -> Path:
+    lines = SAMPLE.read_text().splitlines()[:n_lines]
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def expected(path: Path, exercise: str):
+    times, pos, states = read_recording(path).main_participant()
+    return filter_recording(times, pos, states, exercise, parallel=False)
+
+
+def test_output_equals_pipeline_exactly(tmp_path, capsys):
+    out = tmp_path / "out.csv"
+    assert main(["filter", str(SAMPLE), "--exercise", "US", "-o", str(out)]) == 0
+    summary = capsys.readouterr().out.strip()
+    assert summary.startswith(f"{SAMPLE}: 154 frames, 5.2 s recorded, filtered in ")
+    assert summary.endswith(f"real time -> {out}")
+    columns, table = read_table_csv(out)
+    ref = expected(SAMPLE, "US")
+    assert columns == list(ref.columns)
+    assert table.shape == (154, len(ref.columns))
+    np.testing.assert_array_equal(table, ref.table)  # exact, bit for bit
+    assert [p.name for p in tmp_path.iterdir()] == ["out.csv"]  # no temporary left behind
+
+
+def test_failed_run_leaves_existing_output_untouched(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "out.csv"
+    out.write_text("previous result\n")
+    bad = tmp_path / "bad.csv"
+    lines = SAMPLE.read_text().splitlines()
+    bad.write_text("\n".join([lines[0], lines[2], lines[1]]) + "\n")  # time goes backwards at line 3
+    assert main(["filter", str(bad), "--exercise", "US", "-o", str(out)]) == 2
+    t0, t1, t2 = (int(ln.split(",")[0]) for ln in lines[:3])
+    assert capsys.readouterr().err == f"kinect-ukf: error: {bad}: line 3: time goes backwards " \
+        f"({(t1 - t0) * 1e-7:.9g} s after {(t2 - t0) * 1e-7:.9g} s)\n"
+    # interrupted while filtering: still untouched, and nothing half-written
+    import kinect_ukf_ros.core.pipeline as pipeline
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pipeline, "filter_recording", interrupted)
+    assert main(["filter", str(SAMPLE), "--exercise", "US", "-o", str(out)]) == 130
+    assert out.read_text() == "previous result\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv", "out.csv"]
+
+
+def test_atomic_open_is_all_or_nothing(tmp_path):
+    out = tmp_path / "x.csv"
+    out.write_text("old\n")
+    with pytest.raises(RuntimeError):
+        with atomic_open(out) as handle:
+            handle.write("half of a new fi")
+            raise RuntimeError("disk on fire")
+    assert out.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["x.csv"]
+    with atomic_open(out) as handle:
+        handle.write("new\n")
+    assert out.read_text() == "new\n" and [p.name for p in tmp_path.iterdir()] == ["x.csv"]
+
+
+@pytest.mark.parametrize("case", ["missing", "empty", "bad_exercise", "empty_folder", "onto_input",
+                                  "no_output_folder"])
+def test_bad_input_is_one_line_exit_2(tmp_path, case):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    folder = tmp_path / "nothing"
+    folder.mkdir()
+    args, message = {
+        "missing": ([tmp_path / "nope.csv", "--exercise", "US", "-o", tmp_path / "o.csv"],
+                    f"kinect-ukf: error: {tmp_path / 'nope.csv'}: no such file or folder"),
+        "empty": ([empty, "--exercise", "US", "-o", tmp_path / "o.csv"],
+                  f"kinect-ukf: error: {empty}: empty file"),
+        "bad_exercise": ([SAMPLE, "--exercise", "YOGA", "-o", tmp_path / "o.csv"],
+                         "kinect-ukf filter: error: argument --exercise: invalid choice: 'YOGA' (choose from "
+                         "'2MS', '30SCS', '8FUAG', 'US') (see --help)"),
+        "empty_folder": ([folder, "--exercise", "US", "-o", tmp_path / "out"],
+                         f"kinect-ukf: error: {folder}: folder with no recordings (no *.csv, *.skeleton, "
+                         "*.txt files)"),
+        "onto_input": ([SAMPLE, "--exercise", "US", "-o", SAMPLE],
+                       f"kinect-ukf: error: {SAMPLE}: the output would overwrite the input"),
+        "no_output_folder": ([SAMPLE, "--exercise", "US", "-o", tmp_path / "no" / "o.csv"],
+                             f"kinect-ukf: error: {tmp_path / 'no' / 'o.csv'}: cannot write: folder "
+                             f"{tmp_path / 'no'} does not exist"),
+    }[case]
+    before = SAMPLE.read_bytes()
+    proc = run_cli("filter", *args)
+    assert proc.returncode == 2
+    assert proc.stderr == message + "\n"
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert SAMPLE.read_bytes() == before
+
+
+def test_folder_batch(tmp_path):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    a = short_copy(inputs, "a.csv", 60)
+    short_copy(inputs, "b.csv", 45)
+    bad = inputs / "c.csv"
+    bad.write_text("time,oops\n")
+    (inputs / "old_filtered.csv").write_text("skipped: an earlier output\n")
+    out = tmp_path / "out" / "deeper"
+    proc = run_cli("filter", inputs, "--exercise", "2MS", "-o", out, "--jobs", "2")
+    assert proc.returncode == 1
+    assert proc.stderr.splitlines() == [f"kinect-ukf: error: {bad}: line 1: header lacks column 'spine_base_x' "
+                                        "(and 99 more)"]
+    assert sorted(p.name for p in out.iterdir()) == ["a_filtered.csv", "b_filtered.csv"]
+    assert proc.stdout.splitlines()[-1].startswith(f"{inputs}: filtered 2 of 3 recordings into {out} in ")
+    columns, table = read_table_csv(out / "a_filtered.csv")
+    ref = expected(a, "2MS")
+    assert columns == list(ref.columns)
+    np.testing.assert_array_equal(table, ref.table)
+    assert len(read_table_csv(out / "b_filtered.csv")[1]) == 45
