@@ -55,7 +55,9 @@ class StepResult:
     lengths_m : ndarray, shape (n_links,)
     root_velocity_m_s : ndarray, shape (3,)
     nis : float
-        Normalised innovation squared ``y^T S^-1 y`` (0.0 for a predict-only step).
+        Normalised innovation squared ``y^T S^-1 y`` of the joint observations (chi-square
+        with ``3 * n_observed`` degrees of freedom when the model fits; 0.0 for a
+        predict-only step).
     n_observed : int
         Joints used in the update.
     predict_only : bool
@@ -122,6 +124,7 @@ class ChainFilter:
         self.calibration: Calibration | None = None
         self._last_time: float | None = None
         self._last_seen: float | None = None
+        self._F_cache: dict[float, np.ndarray] = {}
         self.counters = _Counters()
         self._set_noise()
 
@@ -171,6 +174,7 @@ class ChainFilter:
 
     def _set_noise(self) -> None:
         self._q = self.profile.process_variance(self.chain)
+        self._Q1 = np.diag(self._q)
         self._r_tracked = self.profile.observation_variance_m2
         self._r_inferred = self.profile.observation_variance_m2 * self.profile.inferred_variance_scale
         self._prior_mean = np.zeros(len(self.chain.dof_names))
@@ -197,15 +201,32 @@ class ChainFilter:
         self.ukf = BatchedUKF(x0, P0) if self.engine == "fast" else FilterpyUKF(x0, P0)
         self.ukf.sqrt.count = repairs
 
+    @property
+    def state(self) -> np.ndarray:
+        """Current state estimate (n,) (m, m/s, rad, rad/s, m)."""
+        return np.array(self.ukf.x)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Current state covariance (n, n)."""
+        return np.array(self.ukf.P)
+
     def _transition(self, dt: float) -> np.ndarray:
-        F = np.eye(self.chain.n)
-        F[np.arange(3), np.arange(3, 6)] = dt
-        F[self.chain.angle_idx, self.chain.vel_idx] = dt
+        """Constant-velocity transition over ``dt`` (cached: frame steps repeat)."""
+        F = self._F_cache.get(dt)
+        if F is None:
+            F = np.eye(self.chain.n)
+            F[np.arange(3), np.arange(3, 6)] = dt
+            F[self.chain.angle_idx, self.chain.vel_idx] = dt
+            if len(self._F_cache) > 64:
+                self._F_cache.clear()
+            self._F_cache[dt] = F
         return F
 
     def _reinit(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
         x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)
         x0[0:3] = positions_m[ROOT]
+        x0[self.chain.length_idx] = self.state[self.chain.length_idx]
         self._new_ukf(x0)
         self.counters.reinits += 1
 
@@ -227,7 +248,7 @@ class ChainFilter:
         self._last_time = time_s
 
         k = max(1, int(round(dt / FRAME_PERIOD_S)))
-        self.ukf.predict(self._transition(dt), np.diag(k * self._q))
+        self.ukf.predict(self._transition(dt), self._Q1 * k)
         nis = 0.0
         n_obs = int(mask.sum())
         if n_obs:
@@ -239,11 +260,17 @@ class ChainFilter:
             x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
             directions, ai = self._directions, chain.angle_idx
             if self.engine == "fast":
-                nis = self.ukf.update(z, R, lambda sig: np.concatenate(
-                    [forward_kinematics(chain, sig, directions)[:, mask].reshape(len(sig), -1), sig[:, ai]], axis=1))
+                def hx(sig):
+                    return np.concatenate(
+                        [forward_kinematics(chain, sig, directions)[:, mask].reshape(len(sig), -1), sig[:, ai]], axis=1)
             else:
-                nis = self.ukf.update(z, R, lambda x: np.concatenate(
-                    [forward_kinematics(chain, x, directions)[mask].ravel(), x[ai]]))
+                def hx(x):
+                    return np.concatenate([forward_kinematics(chain, x, directions)[mask].ravel(), x[ai]])
+            with np.errstate(all="ignore"):  # a non-finite result is caught just below
+                self.ukf.update(z, R, hx)
+                m = 3 * n_obs  # NIS of the joint observations (the angle prior left out)
+                y = self.ukf.y[:m]
+                nis = float(y @ np.linalg.solve(self.ukf.S[:m, :m], y))
             if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
                 self._restore(x_prior, P_prior)
                 self.counters.rejected_updates += 1

@@ -177,6 +177,13 @@ class Chain:
                 li = child_link[j]
                 self.path[o, li] = 1.0
                 j = self.links[li].parent_joint
+        # Fast-path tables: angle state index per block and axis (0 where absent, with sign 0),
+        # and the blocks grouped by depth so frames compose one tree level at a time.
+        self.block_axis_index = np.where(self.block_axis_state >= 0, self.block_axis_state, 0)
+        depth = np.zeros(len(self.blocks), dtype=int)
+        for b, parent in enumerate(self.block_parent):
+            depth[b] = 0 if parent < 0 else depth[parent] + 1
+        self.block_levels = [np.flatnonzero(depth == d) for d in range(depth.max() + 1)]
         self.link_parent_obs = np.array([joint_pos[link.parent_joint] for link in self.links])
         self.link_child_obs = np.array([joint_pos[link.child_joint] for link in self.links])
 

@@ -23,10 +23,12 @@ def matrix_from_euler_xzy(ax: np.ndarray, az: np.ndarray, ay: np.ndarray) -> np.
     -------
     ndarray, shape (..., 3, 3)
     """
-    ca, sa = np.cos(ax), np.sin(ax)
-    cb, sb = np.cos(az), np.sin(az)
-    cc, sc = np.cos(ay), np.sin(ay)
-    r = np.empty(np.shape(ax) + (3, 3))
+    return _matrix_from_cos_sin(np.cos(ax), np.sin(ax), np.cos(az), np.sin(az), np.cos(ay), np.sin(ay))
+
+
+def _matrix_from_cos_sin(ca, sa, cb, sb, cc, sc) -> np.ndarray:
+    """``Rx @ Rz @ Ry`` from the cosines and sines of the X, Z and Y angles."""
+    r = np.empty(np.shape(ca) + (3, 3))
     r[..., 0, 0] = cb * cc
     r[..., 0, 1] = -sb
     r[..., 0, 2] = cb * sc
@@ -50,10 +52,9 @@ def block_rotations(chain: Chain, x: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., n_blocks, 3, 3)
     """
-    idx = chain.block_axis_state  # (B, 3) state index per X/Z/Y or -1
-    xp = np.concatenate([x, np.zeros(x.shape[:-1] + (1,))], axis=-1)  # index -1 -> 0 angle
-    ang = xp[..., idx] * chain.block_axis_sign  # (..., B, 3)
-    return matrix_from_euler_xzy(ang[..., 0], ang[..., 1], ang[..., 2])
+    ang = x[..., chain.block_axis_index] * chain.block_axis_sign  # (..., B, 3); absent axes -> 0
+    c, s = np.cos(ang), np.sin(ang)
+    return _matrix_from_cos_sin(c[..., 0], s[..., 0], c[..., 1], s[..., 1], c[..., 2], s[..., 2])
 
 
 def block_frames(chain: Chain, x: np.ndarray) -> np.ndarray:
@@ -63,10 +64,9 @@ def block_frames(chain: Chain, x: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., n_blocks, 3, 3)
     """
-    rel = block_rotations(chain, x)
-    frames = np.empty_like(rel)
-    for b, parent in enumerate(chain.block_parent):
-        frames[..., b, :, :] = rel[..., b, :, :] if parent < 0 else frames[..., parent, :, :] @ rel[..., b, :, :]
+    frames = block_rotations(chain, x)
+    for level in chain.block_levels[1:]:  # one tree level at a time: R_block = R_parent @ R
+        frames[..., level, :, :] = frames[..., chain.block_parent[level], :, :] @ frames[..., level, :, :]
     return frames
 
 
@@ -89,5 +89,5 @@ def forward_kinematics(chain: Chain, x: np.ndarray, directions: np.ndarray) -> n
     """
     x = np.asarray(x, dtype=float)
     frames = block_frames(chain, x)[..., chain.link_block, :, :]  # (..., L, 3, 3)
-    vec = np.einsum("...lij,lj->...li", frames, directions) * x[..., chain.length_idx, None]
-    return x[..., None, 0:3] + np.einsum("ol,...lk->...ok", chain.path, vec)
+    vec = (frames @ directions[:, :, None])[..., 0] * x[..., chain.length_idx, None]  # (..., L, 3)
+    return x[..., None, 0:3] + chain.path @ vec

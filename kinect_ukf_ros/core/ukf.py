@@ -144,6 +144,7 @@ class BatchedUKF:
         self.x = self.x + K @ y
         P = self.P - K @ (S @ K.T)
         self.P = 0.5 * (P + P.T)
+        self.y, self.S = y, S
         return float(y @ SI @ y)
 
 
@@ -189,5 +190,5 @@ class FilterpyUKF:
     def update(self, z: np.ndarray, R: np.ndarray, hx_single: Callable[[np.ndarray], np.ndarray]) -> float:
         self.ukf.update(z, R=R, hx=hx_single)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
-        y = self.ukf.y
-        return float(y @ self.ukf.SI @ y)
+        self.y, self.S = self.ukf.y, self.ukf.S
+        return float(self.y @ self.ukf.SI @ self.y)

@@ -1,0 +1,32 @@
+"""``kinect-ukf bench``: speed of the UKF step (fast vs filterpy), or of the ROS graph (--ros)."""
+from __future__ import annotations
+
+import json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="benchmark the UKF step (fast path vs stock filterpy) or the ROS graph",
+                       description="Time one predict+update per chain, fast batched path and stock-filterpy "
+                                   "path side by side on the same frames (pinned to one core). With --ros, "
+                                   "replay a recording through the four ROS processes and report latency.")
+    p.add_argument("--frames", type=int, default=300, help="frames timed per chain (default 300)")
+    p.add_argument("--filterpy-frames", type=int, default=None, help="frames for the filterpy path (default: --frames)")
+    p.add_argument("--exercise", default="2MS", help="profile (default 2MS)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--ros", action="store_true", help="benchmark the ROS graph instead (needs ROS 2)")
+    p.add_argument("--seconds", type=float, default=120.0, help="--ros: seconds of 30 Hz input (default 120)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.ros:
+        from ..ros.bench import format_ros_bench, run_ros_bench
+
+        result = run_ros_bench(seconds=args.seconds)
+        print(json.dumps(result) if args.json else format_ros_bench(result))
+        return 0
+    from ..benchmarks import format_core_bench, run_core_bench
+
+    result = run_core_bench(frames=args.frames, filterpy_frames=args.filterpy_frames, exercise=args.exercise)
+    print(json.dumps(result) if args.json else format_core_bench(result))
+    return 0

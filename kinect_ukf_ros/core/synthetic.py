@@ -1,0 +1,99 @@
+"""Small deterministic synthetic recordings made with the chains' own forward kinematics.
+
+For tests and benchmarks that need known truth without the full simulator
+(``evaluation/``): smooth sinusoidal joint angles around a posture, positions by
+forward kinematics, optional Gaussian jitter, inferred and not-tracked joints.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .calibration import DEFAULT_LENGTHS_M
+from .chains import CHAIN_NAMES, CHAINS
+from .kinematics import forward_kinematics
+from .skeleton import FRAME_PERIOD_S, N_JOINTS, TrackingState
+
+#: Root-to-hip directions in the pelvis frame used by the synthetic person (unit vectors).
+HIP_DIRECTIONS = {"right": np.array([0.9, -0.1, -0.3]) / np.linalg.norm([0.9, -0.1, -0.3]),
+                  "left": np.array([-0.9, -0.1, -0.3]) / np.linalg.norm([0.9, -0.1, -0.3])}
+
+
+def chain_directions(chain_name: str) -> np.ndarray:
+    """The synthetic person's link directions (n_links, 3)."""
+    chain = CHAINS[chain_name]
+    d = chain.default_directions()
+    for i in np.flatnonzero(chain.fixed_link_mask):
+        d[i] = HIP_DIRECTIONS["right" if chain.links[i].child_joint.endswith("right") else "left"]
+    return d
+
+
+@dataclass
+class SyntheticRecording:
+    """Frames plus truth. Arrays: times_s (N,), positions_m (N,25,3), states (N,25),
+    truth_positions_m {chain: (N, n_obs, 3)}, truth_angles_rad {chain: (N, n_dof)}."""
+
+    times_s: np.ndarray
+    positions_m: np.ndarray
+    states: np.ndarray
+    truth_positions_m: dict
+    truth_angles_rad: dict
+    lengths_m: dict
+
+
+def posture(chain_name: str, seated: bool = False) -> np.ndarray:
+    """A mildly flexed posture (n_dof,) in which every DOF of the chain is observable."""
+    chain = CHAINS[chain_name]
+    a = np.zeros(len(chain.dof_names))
+    for i, name in enumerate(chain.dof_names):
+        if name.startswith("knee"):
+            a[i] = np.radians(90 if seated else 25)
+        elif name.startswith("hip") and name.endswith("flexion"):
+            a[i] = np.radians(90 if seated else 15)
+        elif name.startswith("elbow"):
+            a[i] = np.radians(40)
+        elif name.startswith("shoulder") and name.endswith("abduction"):
+            a[i] = np.radians(15)
+    return a
+
+
+def sinusoidal_recording(seconds: float = 10.0, seed: int = 0, amplitude_rad: float = 0.15,
+                         frequency_hz: float = 0.4, noise_m: float = 0.0, inferred_fraction: float = 0.0,
+                         missing_fraction: float = 0.0, seated: bool = False) -> SyntheticRecording:
+    """Both chains moving sinusoidally around :func:`posture`; pelvis and lumbar segment
+    kept at zero tilt so the calibrated frames match the truth's. Not-tracked joints get
+    NaN positions; inferred ones keep their noisy position."""
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds / FRAME_PERIOD_S))
+    t = np.arange(n) * FRAME_PERIOD_S
+    positions = np.full((n, N_JOINTS, 3), np.nan)
+    states = np.zeros((n, N_JOINTS), dtype=np.int8)
+    truth_p, truth_a, lengths = {}, {}, {}
+    root = np.array([0.05, -0.35, 2.4])
+    for name in CHAIN_NAMES:
+        chain = CHAINS[name]
+        nd = len(chain.dof_names)
+        amp = amplitude_rad * rng.uniform(0.3, 1.0, nd)
+        phase = rng.uniform(0, 2 * np.pi, nd)
+        for i, dof in enumerate(chain.dof_names):
+            if dof.startswith(chain.blocks[0].name):
+                amp[i] = 0.0  # root orientation fixed (the calibration assumes an upright root)
+        w = 2 * np.pi * frequency_hz
+        ang = posture(name, seated) + amp * (np.sin(w * t[:, None] + phase) - np.sin(phase))
+        vel = amp * w * np.cos(w * t[:, None] + phase)
+        L = np.array([DEFAULT_LENGTHS_M[k] for k in chain.link_names])
+        X = np.stack([chain.make_state(root, np.zeros(3), a, v, L) for a, v in zip(ang, vel)])
+        p = forward_kinematics(chain, X, chain_directions(name))
+        truth_p[name], truth_a[name], lengths[name] = p, ang, L
+        positions[:, chain.joint_indices] = p
+        states[:, chain.joint_indices] = TrackingState.TRACKED
+    positions += rng.normal(0.0, noise_m, positions.shape) if noise_m > 0 else 0.0
+    u = rng.random(states.shape)
+    modelled = states > 0
+    states[modelled & (u < inferred_fraction)] = TrackingState.INFERRED
+    gone = modelled & (u > 1.0 - missing_fraction)
+    gone[:, 0] = False  # keep the root, so both chains start on frame 0
+    states[gone] = TrackingState.NOT_TRACKED
+    positions[gone] = np.nan
+    return SyntheticRecording(t, positions, states, truth_p, truth_a, lengths)

@@ -1,0 +1,119 @@
+"""Profiles: the paper's Tables 1-3, read from config/profiles.yaml, and their validation."""
+import copy
+
+import numpy as np
+import pytest
+
+from kinect_ukf_ros.core.chains import CHAINS
+from kinect_ukf_ros.core.errors import ProfileError
+from kinect_ukf_ros.core.profiles import EXERCISES, get_profile, load_profiles, profile_from_dict
+
+# Transcribed independently from Appendix A.4 of the paper (per frame).
+TABLE_1_R = {"2MS": 1e-4, "30SCS": 1e-4, "8FUAG": 1e-3, "US": 1e-4}
+TABLE_2_LOWER = {  # variable: (2MS, 30SCS, 8FUAG, US)
+    "root_position": (1e-6, 1e-6, 1e-6, 1e-8),
+    "root_velocity": (1e-4, 1e-3, 1e-2, 1e-6),
+    "root_angle": (1e-6, 1e-6, 1e-6, 1e-8),
+    "root_angular_velocity": (1e-4, 1e-3, 1e-2, 1e-6),
+    "hip_angle": (1e-6, 1e-6, 1e-6, 1e-8),
+    "hip_angular_velocity": (1e-1, 1e-3, 1e-3, 1e-6),
+    "knee_angle": (1e-6, 1e-6, 1e-6, 1e-8),
+    "knee_angular_velocity": (1e-1, 1e-2, 1e-1, 1e-5),
+    "ankle_angle": (1e-6, 1e-6, 1e-6, 1e-8),
+    "ankle_angular_velocity": (1e-4, 1e-4, 1e-1, 1e-5),
+    "link_length": (1e-9, 1e-9, 1e-9, 1e-11),
+}
+TABLE_3_UPPER = {
+    "root_position": (1e-8, 1e-7, 1e-7, 1e-8),
+    "root_velocity": (1e-6, 1e-4, 1e-3, 1e-6),
+    "root_angle": (1e-8, 1e-7, 1e-7, 1e-8),
+    "root_angular_velocity": (1e-6, 1e-5, 1e-3, 1e-6),
+    "spine_angle": (1e-8, 1e-7, 1e-7, 1e-8),
+    "spine_angular_velocity": (1e-6, 1e-5, 1e-4, 1e-6),
+    "neck_angle": (1e-8, 1e-7, 1e-7, 1e-8),
+    "neck_angular_velocity": (1e-6, 1e-5, 1e-4, 1e-6),
+    "shoulder_center_angle": (1e-8, 1e-7, 1e-7, 1e-8),
+    "shoulder_center_angular_velocity": (1e-6, 1e-5, 1e-4, 1e-6),
+    "shoulder_angle": (1e-8, 1e-7, 1e-7, 1e-8),
+    "shoulder_angular_velocity": (1e-5, 1e-5, 1e-4, 1e-5),
+    "elbow_angle": (1e-8, 1e-7, 1e-7, 1e-8),
+    "elbow_angular_velocity": (1e-5, 1e-4, 1e-4, 1e-4),
+    "link_length": (1e-11, 1e-10, 1e-10, 1e-11),
+}
+
+
+@pytest.mark.parametrize("col, exercise", list(enumerate(EXERCISES)))
+def test_profiles_equal_the_papers_tables(col, exercise):
+    p = get_profile(exercise)
+    assert p.observation_variance_m2 == TABLE_1_R[exercise]
+    assert p.initial_posture == ("standing" if exercise in ("2MS", "US") else "seated")
+    assert p.calibration_frames == 30
+    for key, values in TABLE_2_LOWER.items():
+        assert p.variances["lower"][key] == values[col], key
+    for key, values in TABLE_3_UPPER.items():
+        assert p.variances["upper"][key] == values[col], key
+    assert set(p.variances["lower"]) == set(TABLE_2_LOWER)
+    assert set(p.variances["upper"]) == set(TABLE_3_UPPER)
+
+
+def test_process_variance_maps_groups_onto_the_state():
+    p = get_profile("2MS")
+    lower = CHAINS["lower"]
+    q = dict(zip(lower.state_names, p.process_variance(lower)))
+    assert q["root_x"] == 1e-6 and q["root_vz"] == 1e-4
+    assert q["pelvis_rotation"] == 1e-6 and q["pelvis_rotation_vel"] == 1e-4
+    assert q["hip_left_abduction_vel"] == 1e-1 and q["knee_right_flexion_vel"] == 1e-1
+    assert q["ankle_left_rotation_vel"] == 1e-4 and q["length_hip_left_knee_left"] == 1e-9
+    upper = CHAINS["upper"]
+    q = dict(zip(upper.state_names, get_profile("US").process_variance(upper)))
+    assert q["elbow_left_flexion_vel"] == 1e-4 and q["shoulder_right_rotation_vel"] == 1e-5
+    assert q["sternoclavicular_left_abduction_vel"] == 1e-6 and q["spine_shoulder_flexion_vel"] == 1e-6
+    assert q["neck_rotation"] == 1e-8 and q["length_neck_head"] == 1e-11
+
+
+def test_profiles_are_plain_dicts_that_round_trip():
+    profiles = load_profiles()
+    assert set(EXERCISES) <= set(profiles)
+    for name, d in profiles.items():
+        assert isinstance(d, dict)
+        again = profile_from_dict(name, get_profile(name).to_dict())
+        assert again == get_profile(name)
+
+
+def test_unknown_exercise_names_the_choices():
+    with pytest.raises(ProfileError, match=r"unknown exercise 'XYZ': expected one of 2MS, 30SCS, 8FUAG, US"):
+        get_profile("XYZ")
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda d: d["lower"].pop("knee_angle"), "missing lower.knee_angle"),
+    (lambda d: d["upper"].__setitem__("elbow_angle", -1.0), "upper.elbow_angle must be a positive finite number"),
+    (lambda d: d["upper"].__setitem__("elbow_angle", "big"), "upper.elbow_angle must be a number"),
+    (lambda d: d["lower"].__setitem__("tail_angle", 1.0), "unknown lower key 'tail_angle'"),
+    (lambda d: d.__setitem__("initial_posture", "lying"), "initial_posture must be one of"),
+    (lambda d: d.__setitem__("calibration_frames", 0), "calibration_frames must be a positive integer"),
+    (lambda d: d.__setitem__("observation_variance_m2", float("nan")), "observation_variance_m2 must be a positive"),
+    (lambda d: d.pop("upper"), "missing the 'upper' variances"),
+])
+def test_malformed_profiles_are_rejected_with_the_reason(mutate, message):
+    d = copy.deepcopy(load_profiles()["2MS"])
+    mutate(d)
+    with pytest.raises(ProfileError, match=message):
+        profile_from_dict("site", d)
+
+
+def test_a_site_profile_in_yaml_loads_without_code(tmp_path):
+    import yaml
+    d = copy.deepcopy(load_profiles()["US"])
+    d["lower"]["knee_angular_velocity"] = 3e-3
+    path = tmp_path / "profiles.yaml"
+    path.write_text(yaml.safe_dump({"profiles": {"SQUAT": d}}))
+    p = get_profile("SQUAT", load_profiles(path))
+    assert p.variances["lower"]["knee_angular_velocity"] == 3e-3
+
+
+def test_broken_yaml_is_one_clear_error(tmp_path):
+    path = tmp_path / "profiles.yaml"
+    path.write_text("profiles: [unclosed\n")
+    with pytest.raises(ProfileError, match=r"profiles.yaml: not valid YAML"):
+        load_profiles(path)
