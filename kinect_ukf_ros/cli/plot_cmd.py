@@ -1,0 +1,129 @@
+"""``kinect-ukf plot``: PNG figures of a recording before and after filtering, like the paper's.
+
+Examples
+--------
+::
+
+    kinect-ukf plot data/Ges01_wavehand.csv --exercise US -o figures/
+    kinect-ukf plot rec.csv --filtered rec_filtered.csv -o figures/ --joint wrist_right --time 2.5
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import UserError
+from ..core.profiles import EXERCISES
+from ..core.skeleton import JOINT_INDEX
+from ..io import read_recording, read_table_csv
+from .filter_cmd import one_line_errors
+
+DEFAULT_JOINTS = ("knee_right", "hip_right", "foot_left")
+DEFAULT_ANGLES = ("knee_left_flexion",)
+DEFAULT_LINKS = ("length_knee_left_ankle_left", "length_knee_right_ankle_right")
+
+
+def register(subparsers) -> None:
+    """Add the ``plot`` subcommand."""
+    p = subparsers.add_parser(
+        "plot",
+        help="PNG figures of a recording before (red) and after (blue) filtering",
+        description="Write PNG figures like the paper's: joint trajectories raw vs filtered, a joint "
+                    "angle and its angular velocity, link lengths raw vs filtered, and the skeleton "
+                    "at one instant in the coronal plane. The recording is filtered first, unless "
+                    "--filtered gives its filtered CSV (from kinect-ukf filter).",
+    )
+    p.add_argument("input", metavar="INPUT", type=Path, help="recording file (any supported format)")
+    p.add_argument("--exercise", choices=EXERCISES, help="exercise profile (required unless --filtered)")
+    p.add_argument("--filtered", type=Path, metavar="FILE", help="already-filtered CSV of INPUT")
+    p.add_argument("-o", "--output", required=True, type=Path, metavar="OUTDIR",
+                   help="folder for the PNG files (created if missing)")
+    p.add_argument("--joint", action="append", metavar="NAME",
+                   help=f"joint trajectory to plot, repeatable (default: {', '.join(DEFAULT_JOINTS)})")
+    p.add_argument("--angle", action="append", metavar="DOF",
+                   help=f"joint angle to plot, repeatable (default: {', '.join(DEFAULT_ANGLES)})")
+    p.add_argument("--link", action="append", metavar="NAME",
+                   help=f"link length to plot, repeatable (default: {', '.join(DEFAULT_LINKS)})")
+    p.add_argument("--time", type=float, metavar="T", dest="time_s",
+                   help="instant of the skeleton figure, s from the start (default: mid-recording)")
+    p.set_defaults(func=run)
+    one_line_errors(p)
+
+
+def _check_names(kind: str, names: list[str], available: list[str]) -> None:
+    for name in names:
+        if name not in available:
+            raise UserError(f"unknown {kind} {name!r}; choose from: {', '.join(available)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``kinect-ukf plot``; prints the files written."""
+    from .. import plots
+
+    if args.filtered is None and args.exercise is None:
+        raise UserError("--exercise is required unless --filtered gives an already-filtered CSV")
+    recording = read_recording(args.input)
+    times_s, positions_m, states = recording.main_participant()
+    if args.filtered is not None:
+        columns, table = read_table_csv(args.filtered)
+    else:
+        from ..core.merge import output_columns
+
+        columns, table = list(output_columns()), None
+    index = {c: k for k, c in enumerate(columns)}
+
+    joints = args.joint or list(DEFAULT_JOINTS)
+    angles = args.angle or list(DEFAULT_ANGLES)
+    links = args.link or list(DEFAULT_LINKS)
+    _check_names("joint", joints, plots.filtered_joint_names(columns))
+    _check_names("angle", angles, [c for c in columns if f"{c}_vel" in index])
+    _check_names("link", links, [c for c in columns if c.startswith("length_")])
+    if args.time_s is not None and not times_s[0] <= args.time_s <= times_s[-1]:
+        raise UserError(f"--time {args.time_s:g} s is outside the recording "
+                        f"({times_s[0]:g} s to {times_s[-1]:g} s)")
+
+    if table is None:
+        from ..core.pipeline import filter_recording
+
+        result = filter_recording(times_s, positions_m, states, args.exercise, parallel=True)
+        table = result.table
+    if len(table) == 0:
+        raise UserError(f"{args.filtered or args.input}: the filtered table has no rows")
+    f_times_s = table[:, index["time"]]
+
+    def col(name: str) -> np.ndarray:
+        return table[:, index[name]]
+
+    out_dir: Path = args.output
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"{out_dir}: -o must be a folder, and this is a file")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = args.input.stem
+    instant_s = args.time_s if args.time_s is not None else 0.5 * (times_s[0] + times_s[-1])
+    written = []
+    for joint in joints:
+        j = JOINT_INDEX[joint]
+        filtered = np.stack([col(f"{joint}_{a}") for a in "xyz"], axis=1)
+        written.append(plots.plot_joint_trajectory(
+            out_dir / f"{stem}_trajectory_{joint}.png", joint, times_s, positions_m[:, j],
+            f_times_s, filtered, title=stem, mark_time_s=instant_s))
+    for dof in angles:
+        written.append(plots.plot_angle(out_dir / f"{stem}_angle_{dof}.png", dof, f_times_s, col(dof),
+                                        col(f"{dof}_vel"), title=stem))
+    for link in links:
+        written.append(plots.plot_link_length(
+            out_dir / f"{stem}_{link}.png", link, times_s,
+            plots.raw_link_length_m(positions_m, states, link), f_times_s, col(link), title=stem))
+    i_raw = plots.nearest_index(times_s, instant_s)
+    i_f = plots.nearest_index(f_times_s, instant_s)
+    filtered_joints = {n: np.array([col(f"{n}_{a}")[i_f] for a in "xyz"])
+                       for n in plots.filtered_joint_names(columns)}
+    written.append(plots.plot_skeleton(out_dir / f"{stem}_skeleton_t{instant_s:.2f}s.png", times_s[i_raw],
+                                       positions_m[i_raw], states[i_raw], filtered_joints, title=stem))
+    for path in written:
+        print(path)
+    print(f"{args.input}: {len(written)} figures in {out_dir}", file=sys.stderr)
+    return 0
