@@ -39,6 +39,7 @@ upper_body_filter:
 
 kinect_ukf_merger:
   ros__parameters:
-    chain_timeout_s: 0.5      # a chain silent this long: ERROR in diagnostics, the other chain alone
+    chain_timeout_s: 1.0      # a chain silent this long: ERROR in diagnostics, the other chain alone
+    startup_timeout_s: 5.0    # the same for a chain not heard from yet
     diagnostics_period_s: 1.0
     frame_id: depth_camera_link

@@ -17,6 +17,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "data" / "Ges01_wavehand.csv"
 _counter = itertools.count()
+#: The driver of graph_for_test() starts playing once this topic has a subscriber.
+READY_TOPIC = "test_probe/ready"
 
 
 def unique_domain_id() -> int:
@@ -81,13 +83,31 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list] = {}
+        self.subscriptions = []
 
     def subscribe(self, msg_type, topic: str, qos=None) -> list:
         from kinect_ukf_ros.ros.node_util import FRAME_QOS
 
         box = self.received.setdefault(topic, [])
-        self.node.create_subscription(msg_type, topic, box.append, qos or FRAME_QOS)
+        self.subscriptions.append(self.node.create_subscription(msg_type, topic, box.append, qos or FRAME_QOS))
         return box
+
+    def release_when_matched(self, publishers: dict[str, int] | None = None, timeout_s: float = 30.0) -> None:
+        """Wait until every probe subscription is matched to its publishers (``{topic: n}``,
+        default 1 each), then subscribe to READY_TOPIC, which the driver of
+        :func:`graph_for_test` waits for before it plays."""
+        from std_msgs.msg import Empty
+
+        publishers = publishers or {}
+
+        def matched():
+            return all(s.get_publisher_count() >= publishers.get(s.topic_name.lstrip("/"), 1)
+                       for s in self.subscriptions)
+
+        if not self.spin_until(matched, timeout_s):
+            raise TimeoutError("probe subscriptions not matched: " + ", ".join(
+                f"{s.topic_name}={s.get_publisher_count()}" for s in self.subscriptions))
+        self.node.create_subscription(Empty, READY_TOPIC, lambda _: None, 1)
 
     def spin_until(self, predicate, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -120,3 +140,18 @@ class Probe:
 
 def python_module_cmd(module: str, *ros_args: str) -> list[str]:
     return [sys.executable, "-m", module, *ros_args]
+
+
+def graph_for_test(**kwargs):
+    """graph.graph_nodes(...) for tests: the driver plays once the probe subscribed to READY_TOPIC
+    (Probe.release_when_matched: the probe's own subscriptions are matched) and settles 0.5 s; the
+    merger tolerates 3 s of a chain's silence (a process starved on a loaded 2-core machine must
+    not turn into partial frames)."""
+    from kinect_ukf_ros.ros import graph
+
+    extra = {graph.DRIVER_NAME: {"end_grace_s": 0.5, "settle_s": 0.5, "wait_timeout_s": 30.0},
+             graph.MERGER_NAME: {"chain_timeout_s": 3.0}}
+    for k, v in kwargs.pop("extra", {}).items():
+        extra.setdefault(k, {}).update(v)
+    kwargs.setdefault("wait_for_topics", (READY_TOPIC,))
+    return graph.graph_nodes(extra=extra, **kwargs)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest_ros import requires_rclpy
-from ros_helpers import SHIPPED
+from ros_helpers import SHIPPED, graph_for_test
 
 pytestmark = requires_rclpy
 
@@ -27,9 +27,10 @@ def test_replayed_graph_reproduces_offline_filter(ros_procs, ros_probe):
     rec, expected = offline(SHIPPED, "US")
     joint_states = ros_probe.subscribe(JointState, graph.JOINT_STATES_TOPIC)
     lengths = ros_probe.subscribe(JointState, graph.LINK_LENGTHS_TOPIC)
-    specs = graph.graph_nodes(exercise="US", source="replay", replay_file=SHIPPED, rate=1.0,
-                              extra={graph.DRIVER_NAME: {"end_grace_s": 0.5}}, wait_for_topics=(graph.JOINT_STATES_TOPIC, graph.LINK_LENGTHS_TOPIC))
+    specs = graph_for_test(exercise="US", source="replay", replay_file=SHIPPED, rate=1.0,
+)
     ros_procs.start_graph(specs)
+    ros_probe.release_when_matched()
     n = len(expected.table)
     assert n > 100
     ok = ros_probe.spin_until(lambda: len(joint_states) >= n and len(lengths) >= n,

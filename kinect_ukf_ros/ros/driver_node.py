@@ -168,14 +168,20 @@ class DriverNode(Node):
         if not wanted:
             return
         deadline = time.monotonic() + float(self.get_parameter("wait_timeout_s").value)
+        own = self.pub.topic_name
+
+        def count(topic: str) -> int:
+            # Our own topic: subscriptions matched to our publisher (not just seen in the graph).
+            return self.pub.get_subscription_count() if topic == own else self.count_subscribers(topic)
+
         while not self._stop.is_set():
-            missing = [(t, c) for t, c in wanted if self.count_subscribers(t) < c]
+            missing = [(t, c) for t, c in wanted if count(t) < c]
             if not missing:
                 self._stop.wait(float(self.get_parameter("settle_s").value))
                 return
             if time.monotonic() > deadline:
                 self.get_logger().warning("still waiting for subscribers of " + ", ".join(
-                    f"{t} ({self.count_subscribers(t)} of {c})" for t, c in missing) + "; playing anyway")
+                    f"{t} ({count(t)} of {c})" for t, c in missing) + "; playing anyway")
                 return
             time.sleep(0.02)
 

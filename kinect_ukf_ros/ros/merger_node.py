@@ -55,8 +55,11 @@ class MergerNode(Node):
         super().__init__("kinect_ukf_merger", **kwargs)
         self.done = False
         self.exit_code = 0
-        declare(self, "chain_timeout_s", 0.5,
+        declare(self, "chain_timeout_s", 1.0,
                 "A chain silent this long (s) is reported as ERROR and frames are published without it.")
+        declare(self, "startup_timeout_s", 5.0,
+                "Like chain_timeout_s, for a chain not heard from yet (its first results come as one "
+                "calibration burst, which a loaded machine may delay).")
         declare(self, "diagnostics_period_s", 1.0, "Period (s) of /diagnostics.", read_only=True)
         declare(self, "frame_id", conv.DEFAULT_FRAME_ID,
                 "frame_id of kinect_ukf/skeleton when the chains' messages carry none.")
@@ -117,9 +120,10 @@ class MergerNode(Node):
         """No message from ``chain`` for longer than chain_timeout_s (counted, for a chain never
         heard from, since the first message of any chain)."""
         last = self.inputs[chain].last_arrival
-        if last is None:
-            last = self.first_arrival
         timeout = float(self.get_parameter("chain_timeout_s").value)
+        if last is None:  # never heard from: give its first (calibration) burst longer
+            last = self.first_arrival
+            timeout = max(timeout, float(self.get_parameter("startup_timeout_s").value))
         return last is None or now - last > timeout
 
     def _flush_stale(self) -> None:
@@ -127,7 +131,8 @@ class MergerNode(Node):
             return
         now = time.monotonic()
         timeout = float(self.get_parameter("chain_timeout_s").value)
-        stale = [s for s, e in self.pending.items() if now - e["arrival"] > timeout]
+        stale = [s for s, e in self.pending.items()
+                 if now - e["arrival"] > timeout and all(self._silent(c, now) for c in CHAIN_NAMES if c not in e)]
         if stale:
             self._emit_until(max(stale))
 
