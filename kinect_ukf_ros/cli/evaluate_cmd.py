@@ -23,6 +23,7 @@ TABLE = (
     ("rmse_feet_mm", "feet", "{:6.1f}"),
     ("knee_rmse_deg", "knee deg", "{:8.1f}"),
     ("hip_rmse_deg", "hip deg", "{:7.1f}"),
+    ("hip_geom_rmse_deg", "hip geo", "{:7.1f}"),
     ("elbow_rmse_deg", "elbow deg", "{:9.1f}"),
     ("length_sd_mm", "len SD mm", "{:9.1f}"),
     ("shank_sd_mm", "shank SD", "{:8.1f}"),
@@ -44,12 +45,15 @@ def register(subparsers) -> None:
     p.add_argument("--faults", action="store_true", help="simulate with the heavy faults on")
     p.add_argument("--filterpy", action="store_true",
                    help="also run the same UKF through stock filterpy (method ukf_filterpy; slow)")
+    p.add_argument("--ukf-velocity-scale", nargs="+", type=float, default=[], metavar="K",
+                   help="also run the UKF with every (angular) velocity variance of the paper's profile "
+                        "multiplied by K (methods ukf_velx<K>; a suggestion, not the default)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--plot", metavar="FILE", help="write a bar-chart summary (PNG/PDF/SVG)")
     p.set_defaults(func=run)
 
 
-def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=None) -> dict:
+def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=None, velocity_scales=()) -> dict:
     """``{exercise: {method: averaged metrics}}`` over ``seeds``."""
     from ..evaluation.compare import METHODS, average, evaluate_simulation
     from ..evaluation.corruption import CorruptionConfig
@@ -61,7 +65,8 @@ def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=N
     for ex in exercises:
         runs = []
         for seed in seeds:
-            runs.append(evaluate_simulation(simulate(ex, seconds, seed, cfg), methods))
+            runs.append(evaluate_simulation(simulate(ex, seconds, seed, cfg), methods,
+                                            velocity_scales=velocity_scales))
             if progress:
                 progress(ex, seed)
         out[ex] = average(runs)
@@ -99,7 +104,10 @@ def format_table(results: dict) -> str:
             lines.append(f"{method:<15}" + " ".join(f.format(v[k]) for k, _, f in TABLE))
         lines.append(f"{'(truth)':<15}" + " " * (len(head) - 15 - 11) + f"{r['truth']['jerk_m2_s6']:10.3g}")
         lines.append("")
-    lines.append("checks:")
+    lines.append("knee/hip deg: the UKF's DOF outputs vs the true DOFs; other methods: vector geometry on "
+                 "positions vs the same on the truth. hip geo: sagittal hip angle by vector geometry for all.")
+    lines.append("")
+    lines.append("checks (method ukf = the paper's profile):")
     for name, ok, numbers in checks(results):
         lines.append(f"  {'PASS' if ok else 'FAIL'}  {name}: {numbers}")
     return "\n".join(lines)
@@ -144,7 +152,8 @@ def run(args) -> int:
         if not args.json:
             print(f"  {ex} seed {seed} done", file=sys.stderr)
 
-    results = evaluate(args.exercise, args.seeds, args.seconds, args.faults, args.filterpy, progress)
+    results = evaluate(args.exercise, args.seeds, args.seconds, args.faults, args.filterpy, progress,
+                       args.ukf_velocity_scale)
     if args.json:
         print(json.dumps(results, allow_nan=True))
     else:

@@ -11,6 +11,16 @@ import argparse
 from ..core.errors import UserError
 
 EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
+PART_HELP = {
+    "jitter": "per-joint Gaussian jitter (mm, larger at ankles and feet)",
+    "length": "link lengths that change with pose and slow noise",
+    "inferred": "inferred joints (state 1) that drift",
+    "outliers": "Gaussian-plus-uniform outliers (fault)",
+    "jumps": "short occlusion jumps of a limb (fault)",
+    "swaps": "left/right leg swaps (fault)",
+    "drops": "dropped frames (fault)",
+    "timestamp_jitter": "timestamp jitter",
+}
 
 
 def register(subparsers) -> None:
@@ -30,7 +40,7 @@ def register(subparsers) -> None:
     p.add_argument("--clean", action="store_true", help="no corruption at all: the output equals the truth")
     for part in CorruptionConfig.PARTS:
         p.add_argument(f"--no-{part.replace('_', '-')}", dest=f"no_{part}", action="store_true",
-                       help=f"switch off: {part.replace('_', ' ')}")
+                       help=f"switch off: {PART_HELP[part]}")
     p.set_defaults(func=run)
 
 

@@ -31,8 +31,12 @@ def _baseline(name: str):
     }[name]
 
 
-def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast") -> tuple[np.ndarray, dict]:
+def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast",
+            profile=None) -> tuple[np.ndarray, dict]:
     """Filter the delivered frames with the project's UKF.
+
+    ``profile`` (name, dict or Profile) defaults to the paper's profile of the
+    simulation's exercise.
 
     Returns
     -------
@@ -44,8 +48,8 @@ def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast") -> tu
     from ..core.pipeline import filter_recording
 
     obs = sim.observed
-    result = filter_recording(obs.times_s, obs.positions_m, obs.states, sim.exercise, parallel=parallel,
-                              engine=engine)
+    result = filter_recording(obs.times_s, obs.positions_m, obs.states, profile or sim.exercise,
+                              parallel=parallel, engine=engine)
     cols = {c: i for i, c in enumerate(result.columns)}
     table = result.table
     m = len(obs.times_s)
@@ -63,31 +67,55 @@ def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast") -> tu
     return pos, angles
 
 
-def evaluate_simulation(sim: Simulation, methods=METHODS, parallel: bool = False) -> dict[str, dict]:
+def scaled_profile(exercise: str, velocity_variance_scale: float) -> dict:
+    """The paper's profile of ``exercise`` with every velocity and angular-velocity
+    variance (both chains) multiplied by ``velocity_variance_scale``: a suggestion to try,
+    not a default."""
+    import copy
+
+    from ..core.profiles import load_profiles
+
+    prof = copy.deepcopy(load_profiles()[exercise])
+    prof["name"] = f"{exercise}_velx{velocity_variance_scale:g}"
+    for chain in ("lower", "upper"):
+        for key in prof[chain]:
+            if key.endswith("velocity"):
+                prof[chain][key] *= velocity_variance_scale
+    return prof
+
+
+def evaluate_simulation(sim: Simulation, methods=METHODS, parallel: bool = False,
+                        velocity_scales=()) -> dict[str, dict]:
     """Metrics of every method on one simulation: ``{method: metrics.summarise(...)}``.
 
-    Angle measures: the UKF's own DOF outputs against the truth's DOF angles; the
-    position-only methods' angles by vector geometry (``metrics.geometric_angles_rad``)
-    against the same geometry on the true positions. The UKF's geometric angles are
-    reported too (``angle_geom_rmse_deg``).
+    Angle measures: ``knee_rmse_deg``/``hip_rmse_deg``/``angle_rmse_deg`` are, for the
+    UKF, its own DOF outputs against the truth's DOF angles, and for the position-only
+    methods the angles by vector geometry (``metrics.geometric_angles_rad``) against the
+    same geometry on the true positions. ``*_geom_rmse_deg`` are the geometric ones for
+    every method (the UKF's from its filtered positions).
+
+    ``velocity_scales``: extra UKF runs ``ukf_velx<K>`` with :func:`scaled_profile`.
     """
     obs = sim.observed
     idx = obs.frame_index
     truth_m = sim.truth.positions_m[idx]
     truth_geom = metrics.geometric_angles_rad(truth_m)
     truth_dof = {k: v[idx] for k, v in sim.truth.angles_rad.items()}
+    runs = [(m, None) for m in methods] + [(f"ukf_velx{k:g}", k) for k in velocity_scales]
     out: dict[str, dict] = {}
-    for method in methods:
-        if method in ("ukf", "ukf_filterpy"):
-            est, dof = run_ukf(sim, parallel=parallel, engine="filterpy" if method == "ukf_filterpy" else "fast")
+    for method, scale in runs:
+        if method.startswith("ukf"):
+            profile = scaled_profile(sim.exercise, scale) if scale is not None else None
+            engine = "filterpy" if method == "ukf_filterpy" else "fast"
+            est, dof = run_ukf(sim, parallel=parallel, engine=engine, profile=profile)
             res = metrics.summarise(obs.times_s, est, truth_m, {k: dof[k] for k in metrics.ANGLE_MEASURES},
                                     {k: truth_dof[k] for k in metrics.ANGLE_MEASURES})
             geom = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
-            res["angle_geom_rmse_deg"] = geom["angle_rmse_deg"]
         else:
             est = _baseline(method)(obs.times_s, obs.positions_m, obs.states)
-            res = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
-            res["angle_geom_rmse_deg"] = res["angle_rmse_deg"]
+            res = geom = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
+        for key in ("angle", "knee", "hip", "elbow"):
+            res[f"{key}_geom_rmse_deg"] = geom[f"{key}_rmse_deg"]
         out[method] = res
     out["truth"] = {"jerk_m2_s6": metrics.mean_squared_jerk(truth_m, obs.times_s)}
     return out
