@@ -120,7 +120,28 @@ def test_filtered_lengths_hold_while_the_input_breathes_by_centimetres(exercise)
         assert sd.max() < raw_thigh.std() / 10
 
 
+@pytest.mark.parametrize("name", ["lower", "upper"])
+def test_one_step_from_the_same_state_is_the_same_in_both_paths(name):
+    rec = sinusoidal_recording(2.0, seed=17, noise_m=0.01, inferred_fraction=0.1, missing_fraction=0.05)
+    fast = ChainFilter(name, "2MS", calibration_frames=1)
+    ref = ChainFilter(name, "2MS", calibration_frames=1, engine="filterpy")
+    fast.push(rec.times_s[0], rec.positions_m[0], rec.states[0])
+    ref.push(rec.times_s[0], rec.positions_m[0], rec.states[0])
+    for i in range(1, 40):
+        fast.ukf.x, fast.ukf.P = ref.ukf.x.copy(), ref.ukf.P.copy()  # both from the same state
+        a = fast.push(rec.times_s[i], rec.positions_m[i], rec.states[i])[0]
+        b = ref.push(rec.times_s[i], rec.positions_m[i], rec.states[i])[0]
+        assert a.n_observed == b.n_observed
+        assert np.abs(fast.state - ref.state).max() < 1e-12
+        assert np.abs(a.positions_m - b.positions_m).max() < 1e-12
+        assert abs(a.nis - b.nis) < 1e-9 * max(1.0, b.nis)
+
+
 def test_fast_path_equals_the_filterpy_path():
+    # Whole trajectories: per-step differences of 1e-14 (cross-covariance summation order)
+    # are amplified by the 1/alpha^2 sigma-point weights and carried by the filter, so the
+    # velocity states end up to a few 1e-8 apart (see core/ukf.py); positions, angles
+    # and lengths stay within 1e-8.
     rec = sinusoidal_recording(10.0, seed=3, noise_m=0.01, inferred_fraction=0.05, missing_fraction=0.03)
     assert len(rec.times_s) == 300
     for name in ("lower", "upper"):
@@ -201,7 +222,7 @@ def test_gaps_scale_q_by_the_elapsed_frames():
     for t, p, s in zip(rec.times_s[:50], rec.positions_m[:50], rec.states[:50]):
         f.push(t, p, s)
     P_before = f.covariance.copy()
-    f.ukf.predict(f._transition(5 / 30), np.diag(5 * f._q))
+    f.ukf.predict(f._transition(5 / 30), 5 * f._Q1)
     grown_5 = np.diag(f.covariance) - np.diag(P_before)
     assert len(res) == keep.sum()
     assert np.all(np.diag(f.covariance) > np.diag(P_before))

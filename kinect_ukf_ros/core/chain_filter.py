@@ -109,6 +109,8 @@ class ChainFilter:
     def __init__(self, chain: str | Chain, profile: str | dict | Profile, calibration_frames: int | None = None,
                  engine: str = "fast") -> None:
         self.chain = get_chain(chain) if isinstance(chain, str) else chain
+        self._advance_idx = (np.concatenate([np.arange(3), self.chain.angle_idx]),
+                             np.concatenate([np.arange(3, 6), self.chain.vel_idx]))
         self.profile = get_profile(profile)
         if engine not in ("fast", "filterpy"):
             raise ValueError(f"unknown engine {engine!r}: expected 'fast' or 'filterpy'")
@@ -124,7 +126,6 @@ class ChainFilter:
         self.calibration: Calibration | None = None
         self._last_time: float | None = None
         self._last_seen: float | None = None
-        self._F_cache: dict[float, np.ndarray] = {}
         self.counters = _Counters()
         self._set_noise()
 
@@ -211,17 +212,17 @@ class ChainFilter:
         """Current state covariance (n, n)."""
         return np.array(self.ukf.P)
 
-    def _transition(self, dt: float) -> np.ndarray:
-        """Constant-velocity transition over ``dt`` (cached: frame steps repeat)."""
-        F = self._F_cache.get(dt)
-        if F is None:
-            F = np.eye(self.chain.n)
-            F[np.arange(3), np.arange(3, 6)] = dt
-            F[self.chain.angle_idx, self.chain.vel_idx] = dt
-            if len(self._F_cache) > 64:
-                self._F_cache.clear()
-            self._F_cache[dt] = F
-        return F
+    def _transition(self, dt: float):
+        """The constant-velocity model over ``dt``: positions and angles advance by
+        ``dt`` times their velocities, velocities and lengths are carried unchanged.
+        Elementwise, so one sigma point or all of them give the same bits."""
+        pos, vel = self._advance_idx
+
+        def fx(x: np.ndarray) -> np.ndarray:
+            out = x.copy()
+            out[..., pos] += dt * x[..., vel]
+            return out
+        return fx
 
     def _reinit(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
         x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)

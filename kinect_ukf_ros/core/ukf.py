@@ -13,9 +13,20 @@ means use the W^(m) weights of the propagated points):
 
 Numerical safety (this project's additions, identical in both paths):
 
-* Means are taken relative to the centre sigma point
-  (``m = X_0 + sum_i Wm_i (X_i - X_0)``): with alpha 1e-3 the centre weight is about
-  -1e6 and a plain weighted sum loses ~6 digits to cancellation.
+* The unscented transform (:func:`unscented_transform`, passed to filterpy through its
+  ``UT`` argument) is expanded about the centre sigma point: with alpha 1e-3 the centre
+  weights are about -1e6, and the textbook sums cancel terms of that size.
+* Both paths use the same elementwise process function and the same unscented
+  transform, so their priors agree to the last bit. This matters: with alpha 1e-3 the
+  sigma points sit within ``sqrt(alpha^2 n P)`` of the mean and carry weights of about
+  1e4, so a one-ulp difference in a propagated sigma point (e.g. from a matrix product
+  that uses fused multiply-add in one path and not the other) reaches the predicted
+  observation amplified about 1e4-fold. Given the same state and frame, the two paths
+  now agree to ~1e-14; the only remaining difference is the summation order of the
+  cross covariance (filterpy loops over sigma points, the fast path multiplies
+  matrices), whose 1e-16 relative rounding, amplified the same way and carried by the
+  filter's memory, leaves the two trajectories 1e-9..5e-8 apart over 300 frames, the
+  largest differences in the angular velocities (measured with ``kinect-ukf bench``).
 * P is symmetrised, ``(P + P^T) / 2``, after every update.
 * When the Cholesky factorisation fails, :func:`safe_cholesky` repairs the matrix by
   clipping its eigenvalues at ``1e-12 * max eigenvalue`` (the nearest positive-definite
@@ -63,9 +74,31 @@ class MerweWeights:
         return w
 
 
-def centred_mean(sigmas: np.ndarray, Wm: np.ndarray) -> np.ndarray:
-    """Weighted mean of sigma points (2n+1, m) taken relative to the centre point."""
-    return sigmas[0] + Wm @ (sigmas - sigmas[0])
+def unscented_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, noise_cov: np.ndarray | None = None,
+                        mean_fn=None, residual_fn=None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance of transformed sigma points, expanded about the centre point.
+
+    Same signature and result as ``filterpy.kalman.unscented_transform`` (``mean_fn`` and
+    ``residual_fn`` are ignored: states and observations here are plain vectors). With
+    ``a_i = Y_i - Y_0``, ``m = sum Wm_i a_i`` and ``s = sum Wc_i a_i``:
+    ``mean = Y_0 + m`` and
+    ``P = sum Wc_i a_i a_i^T - m s^T - s m^T + (sum Wc_i) m m^T + noise_cov``,
+    which equals ``sum Wc_i (Y_i - mean)(Y_i - mean)^T + noise_cov`` exactly; as
+    ``a_0 = 0`` the -1e6 centre weight multiplies nothing.
+
+    Parameters
+    ----------
+    sigmas : ndarray, shape (2n+1, m)
+    Wm, Wc : ndarray, shape (2n+1,)
+    noise_cov : ndarray, shape (m, m), optional
+    """
+    a = sigmas - sigmas[0]
+    m = Wm @ a
+    s = Wc @ a
+    P = (a.T * Wc) @ a - np.outer(m, s) - np.outer(s, m) + Wc.sum() * np.outer(m, m)
+    if noise_cov is not None:
+        P = P + noise_cov
+    return sigmas[0] + m, P
 
 
 class CholeskyRepair:
@@ -121,21 +154,19 @@ class BatchedUKF:
     def repairs(self) -> int:
         return self.sqrt.count
 
-    def predict(self, F: np.ndarray, Q: np.ndarray) -> None:
-        """Prior through the linear process model ``F`` (n, n) with process covariance ``Q``."""
-        sig = sigma_points(self.x, self.P, self.w, self.sqrt) @ F.T
-        self.x = centred_mean(sig, self._Wm)
-        d = sig - self.x
-        self.P = d.T @ (self._Wc[:, None] * d) + Q
+    def predict(self, fx: Callable[[np.ndarray], np.ndarray], Q: np.ndarray) -> None:
+        """Prior through the process model ``fx`` (elementwise, applied to all sigma
+        points (2n+1, n) at once) with process covariance ``Q`` (n, n)."""
+        sig = fx(sigma_points(self.x, self.P, self.w, self.sqrt))
+        self.x, self.P = unscented_transform(sig, self._Wm, self._Wc, Q)
         self.sigmas = sigma_points(self.x, self.P, self.w, self.sqrt)
 
     def update(self, z: np.ndarray, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray]) -> float:
         """Posterior given observation ``z`` (m,), covariance ``R`` (m, m) and a batched
         ``hx(sigmas (S, n)) -> (S, m)``. Returns the normalised innovation squared."""
         h = hx(self.sigmas)
-        zp = centred_mean(h, self._Wm)
+        zp, S = unscented_transform(h, self._Wm, self._Wc, R)
         dz = h - zp
-        S = dz.T @ (self._Wc[:, None] * dz) + R
         SI = np.linalg.inv(S)
         dx = self.sigmas - self.x
         Pxz = dx.T @ (self._Wc[:, None] * dz)
@@ -152,8 +183,9 @@ class FilterpyUKF:
     """The same model through stock ``filterpy.kalman.UnscentedKalmanFilter`` (reference path).
 
     ``fx`` and ``hx`` are called once per sigma point, as filterpy does. Only the
-    documented hooks are used: ``x_mean_fn``/``z_mean_fn`` (centred mean), ``sqrt_fn``
-    (:class:`CholeskyRepair`) and a symmetrised P after each update.
+    documented hooks are used: the ``UT`` argument of ``predict``/``update``
+    (:func:`unscented_transform`), ``sqrt_method`` (:class:`CholeskyRepair`), and a
+    symmetrised P after each update.
     """
 
     def __init__(self, x0: np.ndarray, P0: np.ndarray) -> None:
@@ -162,10 +194,9 @@ class FilterpyUKF:
         n = np.size(x0)
         self.sqrt = CholeskyRepair()
         points = MerweScaledSigmaPoints(n, alpha=ALPHA, beta=BETA, kappa=KAPPA, sqrt_method=self.sqrt)
-        self._F = np.eye(n)
+        self._fx = None
         self.ukf = UnscentedKalmanFilter(
-            dim_x=n, dim_z=1, dt=1.0, hx=None, fx=lambda x, dt: self._F @ x, points=points,
-            x_mean_fn=centred_mean, z_mean_fn=centred_mean,
+            dim_x=n, dim_z=1, dt=1.0, hx=None, fx=lambda x, dt: self._fx(x), points=points,
         )
         self.ukf.x = np.array(x0, dtype=float)
         self.ukf.P = np.array(P0, dtype=float)
@@ -182,13 +213,13 @@ class FilterpyUKF:
     def repairs(self) -> int:
         return self.sqrt.count
 
-    def predict(self, F: np.ndarray, Q: np.ndarray) -> None:
-        self._F = F
+    def predict(self, fx: Callable[[np.ndarray], np.ndarray], Q: np.ndarray) -> None:
+        self._fx = fx
         self.ukf.Q = Q
-        self.ukf.predict()
+        self.ukf.predict(UT=unscented_transform)
 
     def update(self, z: np.ndarray, R: np.ndarray, hx_single: Callable[[np.ndarray], np.ndarray]) -> float:
-        self.ukf.update(z, R=R, hx=hx_single)
+        self.ukf.update(z, R=R, hx=hx_single, UT=unscented_transform)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         self.y, self.S = self.ukf.y, self.ukf.S
         return float(self.y @ self.ukf.SI @ self.y)
