@@ -5,6 +5,7 @@ whose message is one line: ``<file>: line <n>: <problem>``.
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -90,11 +91,24 @@ def split_lines(text: str) -> list[str]:
     return [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
 
 
+def _fast_floats(text: str, sep: str, count: int) -> np.ndarray | None:
+    """All of ``text`` as floats in one C pass, or None if any of it is not a number."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # older numpy warns (and stops) instead of raising
+            values = np.fromstring(text, sep=sep)
+    except (ValueError, DeprecationWarning):
+        return None
+    return values if values.size == count else None
+
+
 def to_float_matrix(
     path: Path | str,
     tokens: Sequence[Sequence[str]],
     line_numbers: Sequence[int],
     column_names: Sequence[str] | None = None,
+    text: str | None = None,
+    sep: str = ",",
 ) -> np.ndarray:
     """Convert rows of equal-length string tokens to floats in one numpy call.
 
@@ -108,6 +122,11 @@ def to_float_matrix(
         The 1-based line number of each row.
     column_names : sequence of str, optional
         Column names, to say which value is wrong.
+    text : str, optional
+        The same values as one string joined by ``sep`` (for the fast path); by default
+        built from ``tokens`` when they are lists.
+    sep : str
+        Separator of ``text``.
 
     Returns
     -------
@@ -120,6 +139,13 @@ def to_float_matrix(
     """
     if len(tokens) == 0:
         return np.zeros((0, len(column_names or ())))
+    n_rows, n_cols = len(tokens), len(tokens[0])
+    if text is None and isinstance(tokens, list):
+        text = sep.join(sep.join(row) for row in tokens)
+    if text is not None and n_cols:
+        fast = _fast_floats(text, sep, n_rows * n_cols)
+        if fast is not None:
+            return fast.reshape(n_rows, n_cols)
     try:
         return np.array(tokens, dtype=np.str_).astype(float)
     except (ValueError, OverflowError):

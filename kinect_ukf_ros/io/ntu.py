@@ -131,7 +131,8 @@ def parse(path: Path | str, text: str) -> Recording:
             raise file_error(path, f"wrong column count: joint line has {len(toks)} values, "
                                    f"expected {N_JOINT_VALUES}", number)
     numbers = [n for n, _ in joint_entries]
-    values = to_float_matrix(path, tokens, numbers, JOINT_VALUE_NAMES).reshape(-1, N_JOINTS, N_JOINT_VALUES)
+    values = to_float_matrix(path, tokens, numbers, JOINT_VALUE_NAMES, sep=" ",
+                             text=" ".join(ln for _, ln in joint_entries)).reshape(-1, N_JOINTS, N_JOINT_VALUES)
     lines = np.asarray(numbers, dtype=np.int64).reshape(-1, N_JOINTS)
     positions_m = np.ascontiguousarray(values[:, :, 0:3])
     orientations = np.ascontiguousarray(values[:, :, 7:11])
