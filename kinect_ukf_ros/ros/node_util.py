@@ -29,6 +29,14 @@ def declare(node: Node, name: str, default: Any, description: str, **descriptor:
     return node.get_parameter(name).value
 
 
+def make_executor():
+    """The executor of every node. rclpy's SingleThreadedExecutor: the experimental
+    EventsExecutor measured no better here (bench --ros, 2 CPUs)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor()
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None, logger_name: str = "kinect_ukf") -> int:
     """Init rclpy, build the node, spin until Ctrl-C / SIGTERM or ``node.done``, shut down.
 
@@ -40,8 +48,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None, logger_
     code = 0
     try:
         node = node_factory()
+        executor = make_executor()
+        executor.add_node(node)
         while rclpy.ok() and not getattr(node, "done", False):
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
         code = int(getattr(node, "exit_code", 0))
     except StartupError as exc:
         rclpy.logging.get_logger(logger_name).error(str(exc))

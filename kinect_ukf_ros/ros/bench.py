@@ -1,0 +1,187 @@
+"""``kinect-ukf bench --ros``: the four-process ROS graph under a 30 Hz replay, timed end to end.
+
+A recording of ``seconds`` at exactly 30 Hz is made from the shipped one (played forward,
+then backward, and so on, so the motion has no jumps), written as a project CSV, and
+replayed through driver_node -> two filter_nodes -> merger_node, each its own process,
+on a ROS domain of its own (LOCALHOST discovery). A probe node in this process counts the
+frames the driver publishes and the ``kinect_ukf/joint_states`` messages that come out,
+and takes each output's latency: arrival time minus its capture stamp (the driver stamps
+a frame with the time it is due, so the latency includes the driver's own lateness).
+The first ``calibration_frames`` frames come out together when the calibration window
+fills (about 1 s late by construction), and the frames behind them wait for that burst; the
+steady-state figures leave out the frames captured in the first calibration window plus 1 s.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: The driver waits for a subscriber on this topic, which the probe creates once its own
+#: subscriptions are matched, so no frame is missed at the start.
+READY_TOPIC = "kinect_ukf_bench/ready"
+
+
+def make_bench_recording(path: Path, seconds: float, source: Path | None = None) -> int:
+    """Write ``seconds`` of 30 Hz frames (ping-pong over ``source``'s frames) as a project CSV.
+
+    Returns the number of frames written.
+    """
+    from ..core.skeleton import FRAME_PERIOD_S, Frame
+    from ..io import read_recording, write_recording_csv
+    from .graph import default_replay_file
+
+    frames = read_recording(source or default_replay_file()).frames
+    n_src = len(frames)
+    cycle = list(range(n_src)) + list(range(n_src - 2, 0, -1))
+    n = max(1, int(round(seconds / FRAME_PERIOD_S)))
+    out = [Frame(time_s=k * FRAME_PERIOD_S, bodies=frames[cycle[k % len(cycle)]].bodies) for k in range(n)]
+    write_recording_csv(path, out)
+    return n
+
+
+def _percentiles(values_ms: list[float]) -> dict[str, float | None]:
+    if not values_ms:
+        return {"p50": None, "p99": None, "max": None, "mean": None}
+    a = np.asarray(values_ms)
+    return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3),
+            "max": round(float(a.max()), 3), "mean": round(float(a.mean()), 3)}
+
+
+def run_ros_bench(seconds: float = 120.0, rate: float = 1.0, exercise: str = "US",
+                  domain_id: int | None = None, verbose: bool = False) -> dict:
+    """Replay ``seconds`` of 30 Hz input through the four ROS processes and time it.
+
+    Returns
+    -------
+    dict
+        ``frames_in`` (published by the driver), ``frames_out`` (joint_states received),
+        ``frames_dropped`` (in - out), ``partial_frames`` (outputs with one chain only),
+        ``latency_ms`` and ``latency_ms_steady`` (``p50``/``p99``/``max``/``mean``, from the
+        capture stamp to the joint_states arrival; steady leaves out the calibration burst),
+        ``wall_s``, ``rate``, ``exercise``, ``domain_id``, ``load_average`` (before, after),
+        ``exit_codes``.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Empty
+    from visualization_msgs.msg import MarkerArray
+
+    from ..cli.launch_cmd import start_nodes, stop_nodes
+    from ..core.profiles import get_profile
+    from . import graph
+    from .conversions import ns_from_time_msg
+    from .node_util import FRAME_QOS
+
+    domain_id = domain_id if domain_id is not None else (os.getpid() % 97) + 1
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # for the probe in this process
+    calib = get_profile(exercise).calibration_frames
+    load_before = os.getloadavg()
+
+    with tempfile.TemporaryDirectory(prefix="kinect_ukf_bench_") as tmp:
+        rec = Path(tmp) / "bench_30hz.csv"
+        n_frames = make_bench_recording(rec, seconds)
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        node = rclpy.create_node("kinect_ukf_bench_probe", context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(node)
+        frames_in = [0]
+        latencies_ms: list[float] = []
+        out_stamps: list[int] = []
+        partial = [0]
+        full_names = [0]
+
+        def on_bodies(msg):
+            frames_in[0] += 1
+
+        def on_joint_states(msg):
+            now_ns = time.time_ns()
+            stamp_ns = ns_from_time_msg(msg.header.stamp)
+            latencies_ms.append((now_ns - stamp_ns) * 1e-6)
+            out_stamps.append(stamp_ns)
+            full_names[0] = max(full_names[0], len(msg.name))
+            if len(msg.name) < full_names[0]:
+                partial[0] += 1
+
+        subs = [node.create_subscription(MarkerArray, graph.BODIES_TOPIC, on_bodies, FRAME_QOS),
+                node.create_subscription(JointState, graph.JOINT_STATES_TOPIC, on_joint_states, FRAME_QOS)]
+        specs = graph.graph_nodes(exercise=exercise, source="replay", replay_file=rec, rate=rate,
+                                  extra={graph.DRIVER_NAME: {"wait_timeout_s": 60.0, "end_grace_s": 1.0}},
+                                  wait_for_topics=(READY_TOPIC,))
+        log = None if verbose else open(Path(tmp) / "nodes.log", "wb")
+        procs = start_nodes(specs, env=env, stdout=log, stderr=log)
+        t_start = time.monotonic()
+        try:
+            deadline = time.monotonic() + 60.0
+            while not all(s.get_publisher_count() >= 1 for s in subs):
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                    raise RuntimeError("the ROS graph did not come up")
+                executor.spin_once(timeout_sec=0.05)
+            node.create_subscription(Empty, READY_TOPIC, lambda _: None, 1)
+            driver = procs[0]
+            deadline = time.monotonic() + 60.0 + seconds / rate * 1.5
+            while time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+                if driver.poll() is not None and len(latencies_ms) >= frames_in[0]:
+                    break
+                if any(p.poll() not in (None, 0) for p in procs):
+                    break
+            end = time.monotonic() + 1.0  # late outputs
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            wall_s = time.monotonic() - t_start
+        finally:
+            stop_nodes(procs)
+            if log is not None:
+                log.close()
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+        codes = {s.name: p.returncode for s, p in zip(specs, procs)}
+
+    steady_from = out_stamps[0] + round((calib / 30.0 + 1.0) * 1e9 / rate) if out_stamps else 0
+    steady = [lat for lat, s in zip(latencies_ms, out_stamps) if s >= steady_from]
+    return {
+        "seconds": seconds,
+        "rate": rate,
+        "exercise": exercise,
+        "frames_recording": n_frames,
+        "frames_in": frames_in[0],
+        "frames_out": len(latencies_ms),
+        "frames_dropped": frames_in[0] - len(latencies_ms),
+        "partial_frames": partial[0],
+        "latency_ms": _percentiles(latencies_ms),
+        "latency_ms_steady": _percentiles(steady),
+        "wall_s": round(wall_s, 2),
+        "domain_id": domain_id,
+        "load_average": [round(load_before[0], 2), round(os.getloadavg()[0], 2)],
+        "cpu_count": os.cpu_count(),
+        "exit_codes": codes,
+    }
+
+
+def format_ros_bench(result: dict) -> str:
+    """The bench result as a few lines of text."""
+    lat, st = result["latency_ms"], result["latency_ms_steady"]
+
+    def f(d):
+        return "n/a" if d["p50"] is None else f"p50 {d['p50']:.2f}  p99 {d['p99']:.2f}  max {d['max']:.2f}"
+
+    return "\n".join([
+        f"ROS graph bench: {result['seconds']:g} s of 30 Hz input at rate {result['rate']:g}, "
+        f"exercise {result['exercise']}, 4 processes ({result['cpu_count']} CPUs, load {result['load_average']})",
+        f"frames in {result['frames_in']}  out {result['frames_out']}  dropped {result['frames_dropped']}  "
+        f"partial {result['partial_frames']}",
+        f"latency capture stamp -> kinect_ukf/joint_states (ms): {f(lat)}",
+        f"  steady state (without the calibration burst):      {f(st)}",
+        f"wall {result['wall_s']:.1f} s; exit codes {result['exit_codes']}",
+    ])
