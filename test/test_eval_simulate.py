@@ -119,8 +119,12 @@ def test_default_corruption_gives_kinect_like_shank_sd_in_chair_stands():
     # facts.md: median shank SD 27-29 mm on real Kinect v2 squats
     sim = simulate("30SCS", 30.0, 7)
     p = sim.observed.positions_m
-    shank = np.linalg.norm(p[:, JOINT_INDEX["ankle_left"]] - p[:, JOINT_INDEX["knee_left"]], axis=1)
-    assert 18.0 < 1e3 * shank.std() < 40.0
+    def sd_mm(a, b):
+        return 1e3 * np.linalg.norm(p[:, JOINT_INDEX[b]] - p[:, JOINT_INDEX[a]], axis=1).std()
+
+    assert 18.0 < sd_mm("knee_left", "ankle_left") < 40.0
+    assert 14.0 < sd_mm("hip_left", "knee_left") < 32.0  # thigh 20-24 mm
+    assert sd_mm("spine_base", "hip_left") < 12.0  # the pelvis is not a thigh
 
 
 def test_default_corruption_marks_some_joints_inferred_and_faults_drop_frames():

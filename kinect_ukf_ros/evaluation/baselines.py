@@ -144,10 +144,10 @@ class OneEuroParams:
 #: with the lowest mean position RMSE on four 20 s simulated recordings, one per
 #: exercise, seeds 100-103 (never evaluation seeds):
 #: ``compare.tune_one_euro([simulate(ex, 20, 100 + i) for i, ex in enumerate(EXERCISES)])``
-#: gave 26.2 mm at (8 Hz, 50). The optimum sits at the least-smoothing corner of the
+#: gave 24.1 mm at (6 Hz, 50). The optimum sits at the least-smoothing edge of the
 #: grid: the simulated Kinect errors are dominated by slow link-length errors, which a
 #: low-pass filter cannot remove.
-ONE_EURO_TUNED = OneEuroParams(min_cutoff_hz=8.0, beta=50.0, d_cutoff_hz=1.0)
+ONE_EURO_TUNED = OneEuroParams(min_cutoff_hz=6.0, beta=50.0, d_cutoff_hz=1.0)
 
 
 def _smoothing_factor(dt_s: np.ndarray, cutoff_hz: np.ndarray) -> np.ndarray:

@@ -56,17 +56,17 @@ JITTER_SD_MM: dict[str, float] = {
 }
 
 
-def _link_kind(name: str) -> str:
-    for kind, key in (("thigh", "_hip_"), ("shank", "_knee_"), ("foot", "_ankle_"),
-                      ("upper_arm", "length_shoulder_"), ("forearm", "_elbow_")):
-        if key in name:
-            return kind
-    return "trunk"
+def _link_kind(parent_joint: str, child_joint: str) -> str:
+    """``thigh``, ``shank``, ``foot``, ``upper_arm``, ``forearm`` or ``trunk`` (the rest:
+    spine, neck, head, hip and shoulder-centre links)."""
+    kinds = {("hip", "knee"): "thigh", ("knee", "ankle"): "shank", ("ankle", "foot"): "foot",
+             ("shoulder", "elbow"): "upper_arm", ("elbow", "wrist"): "forearm"}
+    return kinds.get((parent_joint.rsplit("_", 1)[0], child_joint.rsplit("_", 1)[0]), "trunk")
 
 
 #: Slow length-noise SD (mm) per kind of link (see module docstring for the targets).
 LENGTH_NOISE_SD_MM: dict[str, float] = {
-    "thigh": 17.0, "shank": 22.0, "foot": 9.0, "upper_arm": 15.0, "forearm": 17.0, "trunk": 7.0,
+    "thigh": 19.0, "shank": 22.0, "foot": 9.0, "upper_arm": 17.0, "forearm": 17.0, "trunk": 7.0,
 }
 #: Pose term (mm per rad from 45 deg) per kind of link, and the DOF it follows.
 LENGTH_POSE_MM_PER_RAD: dict[str, tuple[float, str]] = {
@@ -182,7 +182,7 @@ def breathe_lengths(truth_m: np.ndarray, angles_rad: dict[str, np.ndarray], cfg:
     links = [link for c in ("lower", "upper") for link in CHAINS[c].links]
     noise = _ou(rng, n, len(links), LENGTH_TAU_S, FRAME_PERIOD_S)
     for k, link in enumerate(links):
-        kind = _link_kind(link.name)
+        kind = _link_kind(link.parent_joint, link.child_joint)
         delta = 1e-3 * cfg.length_noise_sd_mm[kind] * noise[:, k]
         if kind in LENGTH_POSE_MM_PER_RAD and cfg.length_pose_scale:
             coef, dof = LENGTH_POSE_MM_PER_RAD[kind]
