@@ -2,9 +2,18 @@
 #
 # Values are the paper's, Goulao, "Kinematic Data Filtering with Unscented Kalman Filter",
 # Appendix A.4: Table 1 (observation covariance), Table 2 (lower-body state covariance),
-# Table 3 (upper-body state covariance). All are PER-FRAME variances at 30 Hz of the state
-# components in SI units (m, m/s, rad, rad/s, m); when frames are missing (a timestamp gap of
-# k frames) the filter uses k * Q. Q and R are diagonal; P0 = 100 * Q.
+# Table 3 (upper-body state covariance), copied unchanged. All are PER-FRAME variances (30 Hz);
+# when frames are missing (a timestamp gap of k frames) the filter uses k * Q. Q and R are
+# diagonal; P0 = 100 * Q.
+#
+# Units. Positions, angles and lengths are m and rad. The paper steps its constant-velocity
+# model once per frame, so its velocities are per frame (m/frame, rad/frame): velocity_units:
+# per_frame (the default) reads the tables that way, and the filter, whose states are SI
+# (m/s, rad/s), multiplies the velocity variances by 30^2 = 900; the filter is then the paper's
+# filter in other units. velocity_units: per_second reads them as (m/s)^2 and (rad/s)^2 instead.
+# Measured on simulated tests with known truth (docs/evaluation.md): read per second, the
+# tables are far too tight for the motion of the tests (30SCS hip flexion RMSE 23 deg, the
+# filter 2x worse than raw on position); read per frame, they follow it.
 #
 # Table 1 gives the observation covariance for the upper body only. This project uses the same
 # value for the lower body (the paper states the observation covariance "was set equal for the

@@ -56,19 +56,31 @@ def test_profiles_equal_the_papers_tables(col, exercise):
     assert set(p.variances["upper"]) == set(TABLE_3_UPPER)
 
 
-def test_process_variance_maps_groups_onto_the_state():
-    p = get_profile("2MS")
+@pytest.mark.parametrize("units, to_si", [("per_frame", 900.0), ("per_second", 1.0)])
+def test_process_variance_maps_groups_onto_the_state(units, to_si):
+    # Velocity variances tabled per frame ((rad/frame)^2) become (rad/s)^2 times 30^2.
+    d = copy.deepcopy(load_profiles()["2MS"])
+    d["velocity_units"] = units
     lower = CHAINS["lower"]
-    q = dict(zip(lower.state_names, p.process_variance(lower)))
-    assert q["root_x"] == 1e-6 and q["root_vz"] == 1e-4
-    assert q["pelvis_rotation"] == 1e-6 and q["pelvis_rotation_vel"] == 1e-4
-    assert q["hip_left_abduction_vel"] == 1e-1 and q["knee_right_flexion_vel"] == 1e-1
-    assert q["ankle_left_rotation_vel"] == 1e-4 and q["length_hip_left_knee_left"] == 1e-9
+    q = dict(zip(lower.state_names, profile_from_dict("2MS", d).process_variance(lower)))
+    assert q["root_x"] == 1e-6 and q["root_vz"] == pytest.approx(1e-4 * to_si, rel=1e-12)
+    assert q["pelvis_rotation"] == 1e-6 and q["pelvis_rotation_vel"] == pytest.approx(1e-4 * to_si, rel=1e-12)
+    assert q["hip_left_abduction_vel"] == pytest.approx(1e-1 * to_si, rel=1e-12)
+    assert q["knee_right_flexion_vel"] == pytest.approx(1e-1 * to_si, rel=1e-12)
+    assert q["ankle_left_rotation_vel"] == pytest.approx(1e-4 * to_si, rel=1e-12)
+    assert q["length_hip_left_knee_left"] == 1e-9 and q["ankle_right_flexion"] == 1e-6
+    d = copy.deepcopy(load_profiles()["US"])
+    d["velocity_units"] = units
     upper = CHAINS["upper"]
-    q = dict(zip(upper.state_names, get_profile("US").process_variance(upper)))
-    assert q["elbow_left_flexion_vel"] == 1e-4 and q["shoulder_right_rotation_vel"] == 1e-5
-    assert q["sternoclavicular_left_abduction_vel"] == 1e-6 and q["spine_shoulder_flexion_vel"] == 1e-6
+    q = dict(zip(upper.state_names, profile_from_dict("US", d).process_variance(upper)))
+    assert q["elbow_left_flexion_vel"] == pytest.approx(1e-4 * to_si, rel=1e-12)
+    assert q["shoulder_right_rotation_vel"] == pytest.approx(1e-5 * to_si, rel=1e-12)
+    assert q["sternoclavicular_left_abduction_vel"] == pytest.approx(1e-6 * to_si, rel=1e-12)
     assert q["neck_rotation"] == 1e-8 and q["length_neck_head"] == 1e-11
+
+
+def test_tables_are_read_per_frame_by_default():
+    assert all(get_profile(e).velocity_units == "per_frame" for e in EXERCISES)
 
 
 def test_profiles_are_plain_dicts_that_round_trip():
@@ -94,6 +106,7 @@ def test_unknown_exercise_names_the_choices():
     (lambda d: d.__setitem__("calibration_frames", 0), "calibration_frames must be a positive integer"),
     (lambda d: d.__setitem__("observation_variance_m2", float("nan")), "observation_variance_m2 must be a positive"),
     (lambda d: d.pop("upper"), "missing the 'upper' variances"),
+    (lambda d: d.__setitem__("velocity_units", "per_hour"), "velocity_units must be one of"),
 ])
 def test_malformed_profiles_are_rejected_with_the_reason(mutate, message):
     d = copy.deepcopy(load_profiles()["2MS"])

@@ -15,6 +15,15 @@ from ..core.errors import UserError
 SUBCOMMANDS = ("filter_cmd", "plot_cmd", "bench_cmd", "launch_cmd", "simulate_cmd", "evaluate_cmd", "score_cmd")
 
 
+def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Make ``parser`` report option mistakes as one line on stderr (exit 2), without the usage."""
+    def error(message: str) -> None:
+        parser.exit(2, f"{parser.prog}: error: {' '.join(message.split())} (see --help)\n")
+
+    parser.error = error  # type: ignore[method-assign]
+    return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kinect-ukf",
@@ -29,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # subcommand not built yet
             raise
         module.register(sub)
+    for p in [parser, *sub.choices.values()]:
+        one_line_errors(p)
     return parser
 
 

@@ -64,15 +64,6 @@ def _jobs(text: str) -> int:
     return value
 
 
-def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Make ``parser`` report option mistakes as one line on stderr (exit 2), without the usage."""
-    def error(message: str) -> None:
-        parser.exit(2, f"{parser.prog}: error: {' '.join(message.split())} (see --help)\n")
-
-    parser.error = error  # type: ignore[method-assign]
-    return parser
-
-
 def register(subparsers) -> None:
     """Add the ``filter`` subcommand."""
     p = subparsers.add_parser(
@@ -94,7 +85,6 @@ def register(subparsers) -> None:
                    help="how long the followed person may be out of view before the closest "
                         "body is taken instead (default 0.5 s)")
     p.set_defaults(func=run)
-    one_line_errors(p)
 
 
 def filter_file(input_path: Path, output_path: Path, exercise: str, parallel: bool = True,

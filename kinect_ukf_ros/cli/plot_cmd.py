@@ -19,7 +19,6 @@ from ..core.errors import UserError
 from ..core.profiles import EXERCISES
 from ..core.skeleton import JOINT_INDEX
 from ..io import read_recording, read_table_csv
-from .filter_cmd import one_line_errors
 
 DEFAULT_JOINTS = ("knee_right", "hip_right", "foot_left")
 DEFAULT_ANGLES = ("knee_left_flexion",)
@@ -50,7 +49,6 @@ def register(subparsers) -> None:
     p.add_argument("--time", type=float, metavar="T", dest="time_s",
                    help="instant of the skeleton figure, s from the start (default: mid-recording)")
     p.set_defaults(func=run)
-    one_line_errors(p)
 
 
 def _check_names(kind: str, names: list[str], available: list[str]) -> None:

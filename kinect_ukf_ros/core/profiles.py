@@ -17,6 +17,7 @@ import numpy as np
 
 from .chains import CHAIN_NAMES, Chain
 from .errors import ProfileError
+from .skeleton import FRAME_RATE_HZ
 
 #: The paper's four exercises (Appendix A.4).
 EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
@@ -28,6 +29,12 @@ CHAIN_GROUPS = {
     "lower": ("root", "hip", "knee", "ankle"),
     "upper": ("root", "spine", "neck", "shoulder_center", "shoulder", "elbow"),
 }
+#: How the tables' velocity variances are read. The paper states every covariance "per
+#: frame" and steps its constant-velocity model once per frame, so its velocity states are
+#: per frame (rad/frame, m/frame). This project's states are SI (rad/s, m/s), and the same
+#: filter in SI units has the velocity variances multiplied by (frames per second)^2.
+VELOCITY_UNITS = ("per_frame", "per_second")
+
 SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad")
 
 
@@ -104,7 +111,9 @@ class Profile:
     angle_prior_sd_rad : float
         SD of the weak neutral-posture pseudo-observation on every angle (see chain_filter).
     variances : dict
-        ``{chain: {key: per-frame variance}}``.
+        ``{chain: {key: per-frame variance}}``, as tabled.
+    velocity_units : {'per_frame', 'per_second'}
+        Units of the tabled velocity variances (see ``VELOCITY_UNITS``).
     """
 
     name: str
@@ -116,16 +125,19 @@ class Profile:
     angle_prior_sd_rad: float
     variances: Mapping[str, Mapping[str, float]]
     description: str = ""
+    velocity_units: str = "per_frame"
 
     def process_variance(self, chain: Chain) -> np.ndarray:
-        """Diagonal of the per-frame process covariance Q for ``chain``, shape (n,)."""
+        """Diagonal of the per-frame process covariance Q for ``chain`` in SI state units
+        (m^2, (m/s)^2, rad^2, (rad/s)^2, m^2), shape (n,)."""
         v = self.variances[chain.name]
+        to_si = FRAME_RATE_HZ**2 if self.velocity_units == "per_frame" else 1.0
         q = np.empty(chain.n)
         q[0:3] = v["root_position"]
-        q[3:6] = v["root_velocity"]
+        q[3:6] = v["root_velocity"] * to_si
         groups = chain.dof_groups()
         q[chain.angle_idx] = [v[f"{g}_angle"] for g in groups]
-        q[chain.vel_idx] = [v[f"{g}_angular_velocity"] for g in groups]
+        q[chain.vel_idx] = [v[f"{g}_angular_velocity"] * to_si for g in groups]
         q[chain.length_idx] = v["link_length"]
         return q
 
@@ -138,6 +150,7 @@ class Profile:
             "calibration_frames": self.calibration_frames,
             "reinit_after_s": self.reinit_after_s,
             "angle_prior_sd_rad": self.angle_prior_sd_rad,
+            "velocity_units": self.velocity_units,
         }
         for c in CHAIN_NAMES:
             d[c] = dict(self.variances[c])
@@ -165,6 +178,9 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
         if key not in d:
             raise ProfileError(f"profile {name!r}: missing {key}")
         scalars[key] = _positive(name, key, d[key])
+    units = d.get("velocity_units", "per_frame")
+    if units not in VELOCITY_UNITS:
+        raise ProfileError(f"profile {name!r}: velocity_units must be one of {VELOCITY_UNITS}, got {units!r}")
     frames = d.get("calibration_frames", 30)
     if isinstance(frames, bool) or not isinstance(frames, (int, float)) or frames != int(frames) or frames < 1:
         raise ProfileError(f"profile {name!r}: calibration_frames must be a positive integer, got {frames!r}")
@@ -188,6 +204,7 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
         calibration_frames=int(frames),
         variances=variances,
         description=str(d.get("description", "")),
+        velocity_units=units,
         **scalars,
     )
 
