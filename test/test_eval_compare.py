@@ -24,8 +24,6 @@ def test_ukf_beats_raw_on_leg_and_foot_position_rmse(short_case):
         assert short_case["ukf"][group] < short_case["raw"][group], group
 
 
-@pytest.mark.xfail(strict=False, reason="measured: the upper chain's twist (spine_base/spine_mid/clavicle "
-                   "rotations) drifts even on clean data, so trunk and arm errors exceed raw; see docs/evaluation.md")
 def test_ukf_beats_raw_on_position_rmse(short_case):
     assert short_case["ukf"]["rmse_mm"] < short_case["raw"]["rmse_mm"]
 

@@ -157,6 +157,11 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(results, allow_nan=True))
     else:
+        from ..core.profiles import get_profile
+
+        units = getattr(get_profile(args.exercise[0]), "velocity_units", None)
+        print(f"ukf: the paper's profile of each exercise (config/profiles.yaml"
+              f"{', velocity variances read ' + units.replace('_', ' ') if units else ''})")
         print(f"exercises {' '.join(args.exercise)}; seeds {' '.join(map(str, args.seeds))}; "
               f"{args.seconds:g} s each; {'heavy faults' if args.faults else 'default Kinect corruption'}; "
               "metrics skip the first 30 frames (1 s calibration) for every method; means over seeds")
