@@ -13,8 +13,8 @@ ranges easy to read; the simulator turns them into the core chains' DOFs:
 * ``heading`` (rad, turning to the left positive; 0 = facing the sensor),
   ``pelvis_tilt`` (forward positive), ``pelvis_list`` (right lateral bend positive),
   ``path_m`` (signed distance walked towards the sensor, m);
-* ``thigh_<side>`` -- thigh angle from the pelvis's down axis, forward positive, *relative
-  to the trunk-free vertical of the pelvis frame before tilt*: hip flexion =
+* ``thigh_<side>`` -- thigh angle from the vertical in the body's sagittal plane (the
+  heading frame, before any pelvis tilt), knee forward positive: hip flexion =
   thigh + pelvis_tilt;
 * ``shank_<side>`` -- shank angle from vertical, distal end forward positive:
   knee flexion = thigh - shank;
