@@ -34,7 +34,8 @@ def test_when_the_upper_chain_stops_the_lower_goes_on_and_diagnostics_report_err
     assert upper.wait(timeout=10) == 0  # clean shutdown on Ctrl-C
 
     lower_dofs = list(get_chain("lower").dof_names)
-    ok = ros_probe.spin_until(lambda: len(joint_states) >= len(expected.table), timeout_s=rec.duration_s + 10)
+    ok = ros_probe.spin_until(lambda: min(len(joint_states), len(lengths), len(skeleton)) >= len(expected.table),
+                              timeout_s=rec.duration_s + 10)
     assert ok, f"{len(joint_states)} of {len(expected.table)}"
     partial = [m for m in joint_states if list(m.name) == lower_dofs]
     assert len(partial) >= 30, "the lower chain's frames went on alone"
