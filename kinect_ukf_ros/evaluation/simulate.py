@@ -107,10 +107,6 @@ class Simulation:
     config: CorruptionConfig
 
 
-def _rx(a):
-    return matrix_from_euler_xzy(a, np.zeros_like(a), np.zeros_like(a))
-
-
 def _euler_xzy_from_matrix(r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Angles (ax, az, ay) with ``Rx(ax) @ Rz(az) @ Ry(ay) = r``; r shape (..., 3, 3)."""
     az = -np.arcsin(np.clip(r[..., 0, 1], -1.0, 1.0))
