@@ -47,6 +47,8 @@ def test_replayed_graph_reproduces_offline_filter(ros_procs, ros_probe):
     got_vel = np.array([m.velocity for m in joint_states])
     want_pos = expected.table[:, [cols[d] for d in names]]
     want_vel = expected.table[:, [cols[f"{d}_vel"] for d in names]]
+    print(f"max |live - offline|: angles {np.abs(got_pos - want_pos).max():.3g} rad, "
+          f"velocities {np.abs(got_vel - want_vel).max():.3g} rad/s")
     np.testing.assert_allclose(got_pos, want_pos, rtol=0, atol=1e-6)
     np.testing.assert_allclose(got_vel, want_vel, rtol=0, atol=1e-6)
     link_names = list(lengths[0].name)
