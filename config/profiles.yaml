@@ -24,6 +24,12 @@
 #   calibration_frames       frames averaged for the link lengths (paper: the first 30 = 1 s).
 #   initial_posture          'standing' (2MS, US) or 'seated' (30SCS, 8FUAG), as in the paper.
 #   reinit_after_s           a body unseen for longer than this re-initialises on its return.
+#   gate_chi2                innovation gate: a joint whose 3-D innovation has a squared Mahalanobis
+#                            distance above this (chi-square, 3 dof; 16.27 = p 0.999) against its
+#                            predicted covariance is left out of that frame's update and counted.
+#   divergence_frames        that many consecutive frames with half or more of the joints gated (or a
+#                            normalised innovation above 10x its degrees of freedom) re-initialise the
+#                            chain from the current observation.
 #   angle_prior_sd_rad       SD of a weak pseudo-observation pulling every angle towards 0 (the
 #                            standing posture). Directions the joint positions cannot see (the neck's
 #                            spin about the neck-head line, the split of a twist between spine_base and
@@ -42,6 +48,8 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    gate_chi2: 16.27
+    divergence_frames: 15
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-4
@@ -78,6 +86,8 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    gate_chi2: 16.27
+    divergence_frames: 15
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-3
@@ -114,6 +124,8 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    gate_chi2: 16.27
+    divergence_frames: 15
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-2
@@ -150,6 +162,8 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    gate_chi2: 16.27
+    divergence_frames: 15
     lower:
       root_position: 1.0e-8
       root_velocity: 1.0e-6

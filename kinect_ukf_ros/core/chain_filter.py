@@ -19,10 +19,29 @@ Frame handling
   observation vector shrinks. A frame with no usable joint of the chain is predict-only.
 * A frame whose stamp is not after the previous one is dropped and counted.
 * When the body has not been seen for longer than ``reinit_after_s``, its next
-  observation re-initialises the state (generic posture at the new root position, P0),
-  keeping the calibrated lengths; counted in ``reinits``.
+  observation re-initialises the state: root at the observed spine_base, the last
+  posture and lengths, zero velocities, P0; counted in ``reinits``.
 * If an update yields a non-finite state, it is discarded (the prior is kept) and
   counted in ``rejected_updates``: no NaN or Inf ever leaves the filter.
+
+Beyond the paper (its own "future work": use the prediction to find large deviations,
+and catch non-anatomical postures):
+
+* Innovation gating: each usable joint's 3-D innovation is tested against its block of
+  the predicted innovation covariance S; a squared Mahalanobis distance above the
+  profile's ``gate_chi2`` (16.27: chi-square, 3 dof, p = 0.999) leaves that joint out
+  of the frame's update. Gated joints are flagged (``gated_mask``) and counted. No gate
+  during the first ``calibration_frames`` updates after a (re)initialisation, while the
+  state settles from the generic posture.
+* Left/right swaps of the distal limb joints (knees, ankles, feet; elbows, wrists) are
+  undone when the exchanged observation fits the prediction far better (``swapped``).
+* Divergence: ``divergence_frames`` consecutive frames in which half or more of the
+  usable joints were gated, or the NIS exceeded 10x its degrees of freedom, re-initialise
+  the chain at the current observation (``divergences``, ``diverged``).
+* Anatomical limits (config/limits.yaml): after every step the posterior mean's angles
+  are clipped into their range of motion, and an angular velocity pointing further out
+  of a clipped bound is zeroed (the covariance is left as it is). So no output frame
+  leaves the ranges; ``clipped_total`` counts the clips.
 """
 from __future__ import annotations
 
@@ -33,6 +52,7 @@ import numpy as np
 from .calibration import Calibration, calibrate, initial_state
 from .chains import Chain, get_chain
 from .kinematics import forward_kinematics
+from .limits import chain_bounds, clip_state, load_limits
 from .profiles import Profile, get_profile
 from .skeleton import FRAME_PERIOD_S, JOINT_INDEX, TrackingState
 from .ukf import BatchedUKF, FilterpyUKF
@@ -64,6 +84,16 @@ class StepResult:
     repairs, reinits, dropped, rejected_updates : int
         Cumulative counts since the last reset.
     profile : str
+    gated_mask : int
+        Joints left out of this frame's update by the innovation gate: bit i is
+        ``Chain.joint_names[i]``. ``n_gated`` counts them; ``gated_total`` since the reset.
+    clipped_total : int
+        DOF values clipped into their anatomical range since the reset.
+    divergences : int
+        Re-initialisations after a run of bad frames since the reset; ``diverged`` marks
+        the frame that triggered one.
+    swapped : bool
+        This frame's left/right limb joints were exchanged back (``swaps_total`` since the reset).
     """
 
     chain: str
@@ -81,6 +111,14 @@ class StepResult:
     dropped: int = 0
     rejected_updates: int = 0
     profile: str = ""
+    gated_mask: int = 0
+    n_gated: int = 0
+    gated_total: int = 0
+    clipped_total: int = 0
+    divergences: int = 0
+    diverged: bool = False
+    swapped: bool = False
+    swaps_total: int = 0
 
 
 @dataclass
@@ -89,6 +127,11 @@ class _Counters:
     dropped: int = 0
     rejected_updates: int = 0
     ignored: int = 0
+    gated: int = 0
+    clipped: int = 0
+    divergences: int = 0
+    bad_run: int = 0
+    swaps: int = 0
 
 
 class ChainFilter:
@@ -104,11 +147,22 @@ class ChainFilter:
         Overrides the profile's calibration window.
     engine : {'fast', 'filterpy'}
         The batched UKF (default) or the stock-filterpy reference path.
+    gating : bool
+        Innovation gating per joint (threshold ``gate_chi2`` of the profile).
+    limits : bool or dict
+        Anatomical ranges: True = config/limits.yaml, a ``load_limits()`` dict, or False.
     """
 
     def __init__(self, chain: str | Chain, profile: str | dict | Profile, calibration_frames: int | None = None,
-                 engine: str = "fast") -> None:
+                 engine: str = "fast", gating: bool = True, limits: bool | dict = True) -> None:
         self.chain = get_chain(chain) if isinstance(chain, str) else chain
+        self.gating = bool(gating)
+        names = self.chain.joint_names
+        self._swap_pairs = [(names.index(f"{j}_left"), names.index(f"{j}_right"))
+                            for j in ("knee", "ankle", "foot", "elbow", "wrist") if f"{j}_left" in names]
+        if limits is True:
+            limits = load_limits()
+        self._bounds = chain_bounds(self.chain, limits) if limits else None
         self._advance_idx = (np.concatenate([np.arange(3), self.chain.angle_idx]),
                              np.concatenate([np.arange(3, 6), self.chain.vel_idx]))
         self.profile = get_profile(profile)
@@ -197,6 +251,7 @@ class ChainFilter:
         return out
 
     def _new_ukf(self, x0: np.ndarray) -> None:
+        self._updates_since_init = 0
         P0 = np.diag(100.0 * self._q)
         repairs = self.ukf.repairs if self.ukf is not None else 0
         self.ukf = BatchedUKF(x0, P0) if self.engine == "fast" else FilterpyUKF(x0, P0)
@@ -225,9 +280,11 @@ class ChainFilter:
         return fx
 
     def _reinit(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
-        x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)
+        """Restart at the observed root with the last posture and lengths, zero velocities, P0."""
+        x0 = self.state.copy()
         x0[0:3] = positions_m[ROOT]
-        x0[self.chain.length_idx] = self.state[self.chain.length_idx]
+        x0[3:6] = 0.0
+        x0[self.chain.vel_idx] = 0.0
         self._new_ukf(x0)
         self.counters.reinits += 1
 
@@ -250,33 +307,120 @@ class ChainFilter:
 
         k = max(1, int(round(dt / FRAME_PERIOD_S)))
         self.ukf.predict(self._transition(dt), self._Q1 * k)
-        nis = 0.0
+        nis, gated_mask, n_gated, diverged = 0.0, 0, 0, False
+        self._swapped = False
         n_obs = int(mask.sum())
         if n_obs:
             self._last_seen = time_s
-            r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred, self._r_tracked)
-            # Joint positions, then the neutral-posture pseudo-observation of every angle.
-            z = np.concatenate([obs_pos[mask].ravel(), self._prior_mean])
-            R = np.diag(np.concatenate([np.repeat(r, 3), self._prior_var]))
-            x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
-            directions, ai = self._directions, chain.angle_idx
-            if self.engine == "fast":
-                def hx(sig):
-                    return np.concatenate(
-                        [forward_kinematics(chain, sig, directions)[:, mask].reshape(len(sig), -1), sig[:, ai]], axis=1)
-            else:
-                def hx(x):
-                    return np.concatenate([forward_kinematics(chain, x, directions)[mask].ravel(), x[ai]])
-            with np.errstate(all="ignore"):  # a non-finite result is caught just below
-                self.ukf.update(z, R, hx)
-                m = 3 * n_obs  # NIS of the joint observations (the angle prior left out)
-                y = self.ukf.y[:m]
-                nis = float(y @ np.linalg.solve(self.ukf.S[:m, :m], y))
-            if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
-                self._restore(x_prior, P_prior)
-                self.counters.rejected_updates += 1
-                nis, n_obs = 0.0, 0
-        return self._result(time_s, nis, n_obs)
+            nis, n_obs, gated_mask, n_gated = self._update(obs_pos, obs_state, mask)
+            bad = n_gated * 2 >= n_obs + n_gated or nis > 10.0 * 3 * max(n_obs, 1)
+            self.counters.bad_run = self.counters.bad_run + 1 if bad else 0
+            if self.counters.bad_run >= self.profile.divergence_frames and self._usable_root(positions_m, states):
+                self._reinit(time_s, positions_m, states)
+                self.counters.divergences += 1
+                self.counters.bad_run = 0
+                diverged = True
+                self.ukf.redraw()
+                nis, n_obs, gated_mask, n_gated = self._update(obs_pos, obs_state, mask)
+        if self._bounds is not None:
+            x, n_clipped = clip_state(self.chain, np.array(self.ukf.x), *self._bounds)
+            if n_clipped:
+                self._restore(x, np.array(self.ukf.P))
+                self.counters.clipped += n_clipped
+        return self._result(time_s, nis, n_obs, gated_mask, n_gated, diverged)
+
+    def _update(self, obs_pos: np.ndarray, obs_state: np.ndarray, mask: np.ndarray):
+        """Update with the usable joints, leaving out those the innovation gate rejects.
+
+        Returns ``(nis, n_used, gated_mask, n_gated)``.
+        """
+        chain = self.chain
+        # No gate while the state is still settling from a (re)initialisation: its prior is a
+        # generic posture, not a prediction.
+        gate = self.gating and self._updates_since_init >= self.calibration_frames
+        self._updates_since_init += 1
+        r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred, self._r_tracked)
+        n_obs = int(mask.sum())
+        m = 3 * n_obs
+        # Joint positions, then the neutral-posture pseudo-observation of every angle.
+        z = np.concatenate([obs_pos[mask].ravel(), self._prior_mean])
+        R = np.diag(np.concatenate([np.repeat(r, 3), self._prior_var]))
+        x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
+        directions, ai = self._directions, chain.angle_idx
+        fast = self.engine == "fast"
+
+        def make_hx(joints: np.ndarray):
+            if fast:
+                return lambda sig: np.concatenate(
+                    [forward_kinematics(chain, sig, directions)[:, joints].reshape(len(sig), -1), sig[:, ai]], axis=1)
+            return lambda x: np.concatenate([forward_kinematics(chain, x, directions)[joints].ravel(), x[ai]])
+
+        hx = make_hx(mask)
+        with np.errstate(all="ignore"):  # non-finite results are caught below
+            predicted = self.ukf.predict_observation(R, hx)
+            gated = np.zeros(n_obs, bool)
+            swapped = False
+            if gate:
+                _, zp, S = predicted
+                idx = np.arange(m).reshape(n_obs, 3)
+                blocks = S[idx[:, :, None], idx[:, None, :]]  # (n_obs, 3, 3) per-joint innovation covariances
+
+                def mahalanobis2(zz):
+                    y = (zz[:m] - zp[:m]).reshape(n_obs, 3)
+                    return np.einsum("ji,ji->j", y, np.linalg.solve(blocks, y[..., None])[..., 0])
+
+                d2 = mahalanobis2(z)
+                z, d2, swapped = self._unswap(z, d2, mask, mahalanobis2)
+                gated = ~(d2 <= self.profile.gate_chi2)  # NaN counts as gated
+            gated_mask, n_gated = 0, int(gated.sum())
+            self._swapped = swapped
+            if n_gated:
+                used = np.flatnonzero(mask)
+                for i in used[gated]:
+                    gated_mask |= 1 << int(i)
+                self.counters.gated += n_gated
+                if n_gated == n_obs:
+                    return 0.0, 0, gated_mask, n_gated
+                keep_joint = mask.copy()
+                keep_joint[used[gated]] = False
+                keep = np.concatenate([np.repeat(~gated, 3), np.ones(len(ai), bool)])
+                z, R = z[keep], R[np.ix_(keep, keep)]
+                hx, predicted, n_obs = make_hx(keep_joint), None, n_obs - n_gated
+                m = 3 * n_obs
+            self.ukf.update(z, R, hx, predicted=predicted)
+            y = self.ukf.y[:m]  # NIS of the joint observations (the angle prior left out)
+            nis = float(y @ np.linalg.solve(self.ukf.S[:m, :m], y))
+        if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
+            self._restore(x_prior, P_prior)
+            self.counters.rejected_updates += 1
+            return 0.0, 0, gated_mask, n_gated
+        return nis, n_obs, gated_mask, n_gated
+
+    def _unswap(self, z: np.ndarray, d2: np.ndarray, mask: np.ndarray, mahalanobis2):
+        """Undo a left/right swap of the limbs' distal joints (the Kinect's classic error).
+
+        If the paired joints (knees, ankles, feet; elbows, wrists) fit the prediction far
+        better exchanged (their summed squared Mahalanobis distance below a quarter of the
+        unexchanged one, which itself fails the gate), the observation is exchanged back.
+        Returns ``(z, d2, swapped)``.
+        """
+        pairs = [(a, b) for a, b in self._swap_pairs if mask[a] and mask[b]]
+        if not pairs:
+            return z, d2, False
+        used = np.cumsum(mask) - 1  # chain joint index -> row in the observation
+        rows = np.array([used[j] for pair in pairs for j in pair])
+        now = d2[rows].sum()
+        if not now > self.profile.gate_chi2:
+            return z, d2, False
+        zs = z.copy()
+        for a, b in pairs:
+            ra, rb = 3 * used[a], 3 * used[b]
+            zs[ra:ra + 3], zs[rb:rb + 3] = z[rb:rb + 3], z[ra:ra + 3]
+        d2s = mahalanobis2(zs)
+        if d2s[rows].sum() < 0.25 * now:
+            self.counters.swaps += 1
+            return zs, d2s, True
+        return z, d2, False
 
     def _restore(self, x: np.ndarray, P: np.ndarray) -> None:
         if self.engine == "fast":
@@ -284,7 +428,8 @@ class ChainFilter:
         else:
             self.ukf.ukf.x, self.ukf.ukf.P = x, P
 
-    def _result(self, time_s: float, nis: float, n_obs: int) -> StepResult:
+    def _result(self, time_s: float, nis: float, n_obs: int, gated_mask: int = 0, n_gated: int = 0,
+                diverged: bool = False) -> StepResult:
         x = np.array(self.ukf.x)
         chain = self.chain
         return StepResult(
@@ -303,6 +448,14 @@ class ChainFilter:
             dropped=self.counters.dropped,
             rejected_updates=self.counters.rejected_updates,
             profile=self.profile.name,
+            gated_mask=gated_mask,
+            n_gated=n_gated,
+            gated_total=self.counters.gated,
+            clipped_total=self.counters.clipped,
+            divergences=self.counters.divergences,
+            diverged=diverged,
+            swapped=self._swapped,
+            swaps_total=self.counters.swaps,
         )
 
 

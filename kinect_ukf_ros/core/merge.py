@@ -80,6 +80,7 @@ class MergedStep:
             r = self.results[c]
             out[cols[f"nis_{c}"]] = r.nis
             out[cols[f"observed_{c}"]] = r.n_observed
+            out[cols[f"gated_{c}"]] = r.gated_mask
         return out
 
 
@@ -88,7 +89,8 @@ def output_columns() -> tuple[str, ...]:
     """Columns of the merged output: time; ``<joint>_x/_y/_z`` (m) of the modelled joints;
     ``<dof>`` (rad) and ``<dof>_vel`` (rad/s) of both chains (lower first);
     ``spine_base_vx/_vy/_vz`` (m/s); ``length_<parent>_<child>`` (m); ``nis_<chain>``;
-    ``observed_<chain>`` (joints used in the update)."""
+    ``observed_<chain>`` (joints used in the update); ``gated_<chain>`` (bit mask of the
+    joints the innovation gate left out, bit i = ``Chain.joint_names[i]``)."""
     cols = ["time"]
     for j in MODELLED_JOINTS:
         cols += [f"{j}_x", f"{j}_y", f"{j}_z"]
@@ -100,6 +102,7 @@ def output_columns() -> tuple[str, ...]:
         cols += list(CHAINS[c].link_names)
     cols += [f"nis_{c}" for c in CHAIN_NAMES]
     cols += [f"observed_{c}" for c in CHAIN_NAMES]
+    cols += [f"gated_{c}" for c in CHAIN_NAMES]
     return tuple(cols)
 
 

@@ -35,7 +35,8 @@ CHAIN_GROUPS = {
 #: filter in SI units has the velocity variances multiplied by (frames per second)^2.
 VELOCITY_UNITS = ("per_frame", "per_second")
 
-SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad")
+SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad",
+               "gate_chi2")
 
 
 def chain_keys(chain_name: str) -> tuple[str, ...]:
@@ -110,6 +111,10 @@ class Profile:
         A body unseen this long re-initialises on its return.
     angle_prior_sd_rad : float
         SD of the weak neutral-posture pseudo-observation on every angle (see chain_filter).
+    gate_chi2 : float
+        Innovation gate per joint (squared Mahalanobis distance, 3 dof).
+    divergence_frames : int
+        Consecutive bad frames that re-initialise the chain.
     variances : dict
         ``{chain: {key: per-frame variance}}``, as tabled.
     velocity_units : {'per_frame', 'per_second'}
@@ -123,6 +128,8 @@ class Profile:
     calibration_frames: int
     reinit_after_s: float
     angle_prior_sd_rad: float
+    gate_chi2: float
+    divergence_frames: int
     variances: Mapping[str, Mapping[str, float]]
     description: str = ""
     velocity_units: str = "per_frame"
@@ -150,6 +157,8 @@ class Profile:
             "calibration_frames": self.calibration_frames,
             "reinit_after_s": self.reinit_after_s,
             "angle_prior_sd_rad": self.angle_prior_sd_rad,
+            "gate_chi2": self.gate_chi2,
+            "divergence_frames": self.divergence_frames,
             "velocity_units": self.velocity_units,
         }
         for c in CHAIN_NAMES:
@@ -181,9 +190,12 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
     units = d.get("velocity_units", "per_frame")
     if units not in VELOCITY_UNITS:
         raise ProfileError(f"profile {name!r}: velocity_units must be one of {VELOCITY_UNITS}, got {units!r}")
-    frames = d.get("calibration_frames", 30)
-    if isinstance(frames, bool) or not isinstance(frames, (int, float)) or frames != int(frames) or frames < 1:
-        raise ProfileError(f"profile {name!r}: calibration_frames must be a positive integer, got {frames!r}")
+    ints = {}
+    for key, default in (("calibration_frames", 30), ("divergence_frames", 15)):
+        v = d.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 1:
+            raise ProfileError(f"profile {name!r}: {key} must be a positive integer, got {v!r}")
+        ints[key] = int(v)
     variances: dict[str, dict[str, float]] = {}
     for chain_name in CHAIN_NAMES:
         block = d.get(chain_name)
@@ -201,7 +213,8 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
     return Profile(
         name=name,
         initial_posture=posture,
-        calibration_frames=int(frames),
+        calibration_frames=ints["calibration_frames"],
+        divergence_frames=ints["divergence_frames"],
         variances=variances,
         description=str(d.get("description", "")),
         velocity_units=units,

@@ -161,11 +161,24 @@ class BatchedUKF:
         self.x, self.P = unscented_transform(sig, self._Wm, self._Wc, Q)
         self.sigmas = sigma_points(self.x, self.P, self.w, self.sqrt)
 
-    def update(self, z: np.ndarray, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray]) -> float:
-        """Posterior given observation ``z`` (m,), covariance ``R`` (m, m) and a batched
-        ``hx(sigmas (S, n)) -> (S, m)``. Returns the normalised innovation squared."""
+    def redraw(self) -> None:
+        """Sigma points of the current (x, P), for an update without a predict first."""
+        self.sigmas = sigma_points(self.x, self.P, self.w, self.sqrt)
+
+    def predict_observation(self, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray]):
+        """The prior sigma points through ``hx`` (batched) and their unscented transform.
+
+        Returns ``(h (2n+1, m), z_pred (m,), S (m, m))``, S including ``R``."""
         h = hx(self.sigmas)
         zp, S = unscented_transform(h, self._Wm, self._Wc, R)
+        return h, zp, S
+
+    def update(self, z: np.ndarray, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray] | None = None,
+               predicted=None) -> float:
+        """Posterior given observation ``z`` (m,), covariance ``R`` (m, m) and a batched
+        ``hx(sigmas (S, n)) -> (S, m)``, or the ``predict_observation`` result for the same
+        ``R``. Returns the normalised innovation squared."""
+        h, zp, S = predicted if predicted is not None else self.predict_observation(R, hx)
         dz = h - zp
         SI = np.linalg.inv(S)
         dx = self.sigmas - self.x
@@ -218,7 +231,18 @@ class FilterpyUKF:
         self.ukf.Q = Q
         self.ukf.predict(UT=unscented_transform)
 
-    def update(self, z: np.ndarray, R: np.ndarray, hx_single: Callable[[np.ndarray], np.ndarray]) -> float:
+    def redraw(self) -> None:
+        self.ukf.sigmas_f = self.ukf.points_fn.sigma_points(self.ukf.x, self.ukf.P)
+
+    def predict_observation(self, R: np.ndarray, hx_single: Callable[[np.ndarray], np.ndarray]):
+        """As :meth:`BatchedUKF.predict_observation`, one ``hx`` call per sigma point."""
+        h = np.atleast_2d([hx_single(s) for s in self.ukf.sigmas_f])
+        zp, S = unscented_transform(h, self.ukf.Wm, self.ukf.Wc, R)
+        return h, zp, S
+
+    def update(self, z: np.ndarray, R: np.ndarray, hx_single: Callable[[np.ndarray], np.ndarray],
+               predicted=None) -> float:
+        """filterpy's update (``predicted`` is ignored: filterpy recomputes it)."""
         self.ukf.update(z, R=R, hx=hx_single, UT=unscented_transform)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         self.y, self.S = self.ukf.y, self.ukf.S

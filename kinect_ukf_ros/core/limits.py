@@ -1,0 +1,67 @@
+"""Anatomical ranges of motion (config/limits.yaml) and their application to a chain's state."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .chains import CHAINS, Chain
+from .errors import UserError
+
+
+def load_limits(path: str | os.PathLike | None = None) -> dict[str, tuple[float, float]]:
+    """Ranges ``{dof: (min_rad, max_rad)}`` (unbounded sides as -inf/inf) from limits.yaml.
+
+    Every DOF of both chains must be listed, with min < max.
+    """
+    import yaml
+
+    from .profiles import config_dir
+
+    path = Path(path) if path is not None else config_dir() / "limits.yaml"
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise UserError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    table = data.get("limits_deg") if isinstance(data, dict) else None
+    if not isinstance(table, dict):
+        raise UserError(f"{path}: expected a top-level 'limits_deg:' mapping")
+    out: dict[str, tuple[float, float]] = {}
+    for chain in CHAINS.values():
+        for dof in chain.dof_names:
+            pair = table.get(dof)
+            if not (isinstance(pair, list) and len(pair) == 2):
+                raise UserError(f"{path}: {dof}: expected [min, max] in degrees")
+            lo = -np.inf if pair[0] is None else np.radians(float(pair[0]))
+            hi = np.inf if pair[1] is None else np.radians(float(pair[1]))
+            if not lo < hi:
+                raise UserError(f"{path}: {dof}: min must be below max, got {pair}")
+            out[dof] = (float(lo), float(hi))
+    return out
+
+
+def chain_bounds(chain: Chain, limits: dict[str, tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds (n_dof,) in ``chain.dof_names`` order (rad)."""
+    lo = np.array([limits[d][0] for d in chain.dof_names])
+    hi = np.array([limits[d][1] for d in chain.dof_names])
+    return lo, hi
+
+
+def clip_state(chain: Chain, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, int]:
+    """Clip the angles of state ``x`` (n,) into [lo, hi]; an angular velocity pointing further
+    out of a clipped bound is set to 0. Returns the new state and the number of DOFs clipped."""
+    ang = x[chain.angle_idx]
+    below, above = ang < lo, ang > hi
+    n = int(below.sum() + above.sum())
+    if not n:
+        return x, 0
+    x = x.copy()
+    x[chain.angle_idx] = np.clip(ang, lo, hi)
+    vel = x[chain.vel_idx]
+    vel[(below & (vel < 0)) | (above & (vel > 0))] = 0.0
+    x[chain.vel_idx] = vel
+    return x, n

@@ -1,0 +1,127 @@
+"""Beyond the paper: innovation gating, anatomical limits, divergence recovery."""
+import numpy as np
+import pytest
+
+from kinect_ukf_ros.core.chain_filter import ChainFilter, filter_chain
+from kinect_ukf_ros.core.chains import CHAINS
+from kinect_ukf_ros.core.limits import chain_bounds, load_limits
+from kinect_ukf_ros.core.skeleton import JOINT_INDEX
+from kinect_ukf_ros.core.synthetic import sinusoidal_recording
+
+LOWER = CHAINS["lower"]
+# The gate needs a prediction to test against. 30SCS's lower-body tables predict a joint to
+# within a few cm a frame ahead; 2MS's (hip and knee angular velocity variance 0.1 (rad/frame)^2,
+# i.e. a 9.5 rad/s change of angular velocity per frame) predict so loosely that a 30 cm jump
+# is within 3 sigma, and its gate seldom fires.
+PROFILE = "30SCS"
+
+
+def errors(res, truth):
+    return np.linalg.norm(np.stack([r.positions_m for r in res]) - truth, axis=2)
+
+
+def swap_legs(pos, frames):
+    out = pos.copy()
+    for a, b in (("knee_left", "knee_right"), ("ankle_left", "ankle_right"), ("foot_left", "foot_right")):
+        ia, ib = JOINT_INDEX[a], JOINT_INDEX[b]
+        out[frames, ia], out[frames, ib] = pos[frames, ib], pos[frames, ia]
+    return out
+
+
+def faulty_recording(seed=20):
+    rec = sinusoidal_recording(12.0, seed=seed, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
+    pos = swap_legs(rec.positions_m, slice(100, 112))          # a 0.4 s left/right swap
+    pos[200:203, JOINT_INDEX["foot_right"]] += [0.0, 0.15, -0.2]  # a 25 cm jump, 3 frames
+    pos[260:264, JOINT_INDEX["knee_left"]] += [0.3, 0.0, 0.0]    # a 30 cm jump, 4 frames
+    return rec, pos
+
+
+def test_gating_keeps_swaps_and_jumps_from_pulling_the_skeleton():
+    rec, pos = faulty_recording()
+    truth = rec.truth_positions_m["lower"]
+    with_gate = filter_chain("lower", PROFILE, rec.times_s, pos, rec.states)
+    f = lambda: ChainFilter("lower", PROFILE, gating=False)  # noqa: E731
+    without = []
+    g = f()
+    for t, p, s in zip(rec.times_s, pos, rec.states):
+        without += g.push(t, p, s)
+    e_gate, e_free = errors(with_gate, truth)[30:], errors(without, truth)[30:]
+    assert any(r.swapped for r in with_gate[100:112]) and not any(r.swapped for r in with_gate[:100])
+    assert np.percentile(e_gate, 99) < 0.5 * np.percentile(e_free, 99)
+    assert e_gate.max() < 0.5 * e_free.max()
+    # The jumping joints are the ones flagged.
+    knee = 1 << LOWER.joint_names.index("knee_left")
+    foot = 1 << LOWER.joint_names.index("foot_right")
+    assert with_gate[201].gated_mask & foot and with_gate[261].gated_mask & knee
+    assert with_gate[-1].gated_total >= 5 and with_gate[-1].swaps_total >= 10
+
+
+def test_clean_data_is_almost_never_gated():
+    rec = sinusoidal_recording(20.0, seed=21, noise_m=0.01, inferred_fraction=0.05)
+    for name in ("lower", "upper"):
+        res = filter_chain(name, "2MS", rec.times_s, rec.positions_m, rec.states)
+        used = sum(r.n_observed + r.n_gated for r in res)
+        assert res[-1].gated_total <= 0.01 * used, (name, res[-1].gated_total, used)
+        assert res[-1].divergences == 0
+
+
+def test_estimates_never_leave_the_anatomical_ranges():
+    # A knee bent backwards by 40 degrees, elbows hyperextended: the input is not anatomical.
+    rec = sinusoidal_recording(6.0, seed=22, noise_m=0.005)
+    pos = rec.positions_m.copy()
+    for knee, hip, ankle in (("knee_left", "hip_left", "ankle_left"), ("knee_right", "hip_right", "ankle_right")):
+        k, h, a = JOINT_INDEX[knee], JOINT_INDEX[hip], JOINT_INDEX[ankle]
+        pos[90:, k] = (pos[90:, h] + pos[90:, a]) / 2 + [0.0, 0.0, 0.12]  # knee pushed backwards
+    limits = load_limits()
+    for name in ("lower", "upper"):
+        lo, hi = chain_bounds(CHAINS[name], limits)
+        res = filter_chain(name, "2MS", rec.times_s, pos, rec.states)
+        A = np.stack([r.angles_rad for r in res])
+        assert (A >= lo - 1e-12).all() and (A <= hi + 1e-12).all()
+    free = ChainFilter("lower", "2MS", limits=False)
+    out = []
+    for t, p, s in zip(rec.times_s, pos, rec.states):
+        out += free.push(t, p, s)
+    knee = LOWER.dof_names.index("knee_left_flexion")
+    assert min(r.angles_rad[knee] for r in out) < np.radians(-10)  # without limits it does bend back
+
+
+def test_limits_cost_little_on_clean_data():
+    rec = sinusoidal_recording(10.0, seed=23, noise_m=0.01)
+    for name in ("lower", "upper"):
+        truth = rec.truth_positions_m[name]
+        on = errors(filter_chain(name, "2MS", rec.times_s, rec.positions_m, rec.states), truth)[30:]
+        g = ChainFilter(name, "2MS", limits=False)
+        res = []
+        for t, p, s in zip(rec.times_s, rec.positions_m, rec.states):
+            res += g.push(t, p, s)
+        off = errors(res, truth)[30:]
+        assert np.sqrt((on ** 2).mean()) <= 1.05 * np.sqrt((off ** 2).mean())
+
+
+@pytest.mark.parametrize("profile, divergences", [("30SCS", 0), ("US", 1)])
+def test_a_persistent_jump_is_followed_within_a_second(profile, divergences):
+    # The person "teleports" 72 cm (e.g. a tracking id handed to someone else). Under 30SCS
+    # the predict-only frames widen the prior until the new place passes the gate; under US
+    # (a tight static profile) the gate keeps refusing until the divergence rule re-initialises.
+    rec = sinusoidal_recording(10.0, seed=24, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
+    pos = rec.positions_m.copy()
+    truth = rec.truth_positions_m["lower"].copy()
+    shift = np.array([0.6, 0.0, 0.4])
+    pos[150:] += shift
+    truth[150:] += shift
+    res = filter_chain("lower", profile, rec.times_s, pos, rec.states)
+    assert sum(r.diverged for r in res) == divergences and res[-1].divergences == divergences
+    e = errors(res, truth)
+    clean = np.sqrt((e[60:150] ** 2).mean(axis=1)).mean()
+    after = np.sqrt((e[180:] ** 2).mean(axis=1))
+    assert after.max() < 2 * max(clean, 0.005), (after.max(), clean)
+
+
+@pytest.mark.parametrize("engine", ["fast", "filterpy"])
+def test_gating_decisions_are_the_same_in_both_paths(engine):
+    rec, pos = faulty_recording(seed=25)
+    res = filter_chain("lower", PROFILE, rec.times_s[:230], pos[:230], rec.states[:230], engine=engine)
+    masks = [r.gated_mask for r in res]
+    ref = [r.gated_mask for r in filter_chain("lower", PROFILE, rec.times_s[:230], pos[:230], rec.states[:230])]
+    assert masks == ref and any(masks)
