@@ -34,7 +34,9 @@ setup(
     extras_require={
         "plots": ["matplotlib"],
         "ros": ROS_WHEELS,
-        "test": ["pytest", "hypothesis", "matplotlib"],
+        # colcon pieces: the test that builds the package as a robot would (test_ros_colcon.py).
+        "test": ["pytest", "hypothesis", "matplotlib", "colcon-core", "colcon-ros", "colcon-python-setup-py",
+                 "colcon-library-path", "colcon-package-information", "colcon-output", "colcon-test-result"],
     },
     zip_safe=True,
     maintainer="kinect_ukf_ros developers",
