@@ -27,6 +27,8 @@
 #   gate_chi2                innovation gate: a joint whose 3-D innovation has a squared Mahalanobis
 #                            distance above this (chi-square, 3 dof; 16.27 = p 0.999) against its
 #                            predicted covariance is left out of that frame's update and counted.
+#   gate_max_frames          a joint refused this many frames in a row passes again: outliers and jumps
+#                            last a few frames, a limb moving faster than the profile expects does not.
 #   divergence_frames        that many consecutive frames with half or more of the joints gated (or a
 #                            normalised innovation above 10x its degrees of freedom) re-initialise the
 #                            chain from the current observation.
@@ -49,6 +51,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     gate_chi2: 16.27
+    gate_max_frames: 5
     divergence_frames: 15
     lower:
       root_position: 1.0e-6
@@ -87,6 +90,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     gate_chi2: 16.27
+    gate_max_frames: 5
     divergence_frames: 15
     lower:
       root_position: 1.0e-6
@@ -125,6 +129,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     gate_chi2: 16.27
+    gate_max_frames: 5
     divergence_frames: 15
     lower:
       root_position: 1.0e-6
@@ -163,6 +168,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     gate_chi2: 16.27
+    gate_max_frames: 5
     divergence_frames: 15
     lower:
       root_position: 1.0e-8

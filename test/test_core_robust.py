@@ -99,11 +99,10 @@ def test_limits_cost_little_on_clean_data():
         assert np.sqrt((on ** 2).mean()) <= 1.05 * np.sqrt((off ** 2).mean())
 
 
-@pytest.mark.parametrize("profile, divergences", [("30SCS", 0), ("US", 1)])
-def test_a_persistent_jump_is_followed_within_a_second(profile, divergences):
-    # The person "teleports" 72 cm (e.g. a tracking id handed to someone else). Under 30SCS
-    # the predict-only frames widen the prior until the new place passes the gate; under US
-    # (a tight static profile) the gate keeps refusing until the divergence rule re-initialises.
+@pytest.mark.parametrize("profile", ["30SCS", "US", "2MS"])
+def test_a_persistent_jump_is_followed_within_a_second(profile):
+    # The person "teleports" 72 cm (e.g. a tracking id handed to someone else): the gate
+    # refuses it for a few frames, the prior widens, the joints are let through again.
     rec = sinusoidal_recording(10.0, seed=24, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
     pos = rec.positions_m.copy()
     truth = rec.truth_positions_m["lower"].copy()
@@ -111,10 +110,31 @@ def test_a_persistent_jump_is_followed_within_a_second(profile, divergences):
     pos[150:] += shift
     truth[150:] += shift
     res = filter_chain("lower", profile, rec.times_s, pos, rec.states)
-    assert sum(r.diverged for r in res) == divergences and res[-1].divergences == divergences
     e = errors(res, truth)
     clean = np.sqrt((e[60:150] ** 2).mean(axis=1)).mean()
-    after = np.sqrt((e[180:] ** 2).mean(axis=1))
+    after = np.sqrt((e[180:] ** 2).mean(axis=1))  # from 1 s after the jump
+    assert after.max() < 2 * max(clean, 0.005), (after.max(), clean)
+
+
+def test_a_diverged_state_is_detected_and_reinitialised():
+    # Corrupt the state mid-run (every angle 1 rad off): the innovations stay far too large,
+    # and after divergence_frames frames the chain restarts from the observation.
+    rec = sinusoidal_recording(10.0, seed=26, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
+    truth = rec.truth_positions_m["lower"]
+    f = ChainFilter("lower", "US")
+    res = []
+    for i, (t, p, s) in enumerate(zip(rec.times_s, rec.positions_m, rec.states)):
+        if i == 120:
+            x = f.state.copy()
+            x[f.chain.angle_idx] += 1.0
+            f._restore(x, f.covariance)
+        res += f.push(t, p, s)
+    assert res[-1].divergences == 1
+    hit = next(i for i, r in enumerate(res) if r.diverged)
+    assert 120 < hit <= 120 + f.profile.divergence_frames + 1
+    e = errors(res, truth)
+    clean = np.sqrt((e[60:120] ** 2).mean(axis=1)).mean()
+    after = np.sqrt((e[hit + 30:] ** 2).mean(axis=1))  # from 1 s after the re-initialisation
     assert after.max() < 2 * max(clean, 0.005), (after.max(), clean)
 
 

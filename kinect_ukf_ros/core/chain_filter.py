@@ -32,12 +32,15 @@ and catch non-anatomical postures):
   profile's ``gate_chi2`` (16.27: chi-square, 3 dof, p = 0.999) leaves that joint out
   of the frame's update. Gated joints are flagged (``gated_mask``) and counted. No gate
   during the first ``calibration_frames`` updates after a (re)initialisation, while the
-  state settles from the generic posture.
+  state settles from the generic posture; and a joint refused ``gate_max_frames`` frames
+  in a row passes again (outliers, jumps and occlusion glitches last a few frames; a
+  limb moving faster than the profile expects keeps failing, and must be followed).
 * Left/right swaps of the distal limb joints (knees, ankles, feet; elbows, wrists) are
   undone when the exchanged observation fits the prediction far better (``swapped``).
 * Divergence: ``divergence_frames`` consecutive frames in which half or more of the
   usable joints were gated, or the NIS exceeded 10x its degrees of freedom, re-initialise
-  the chain at the current observation (``divergences``, ``diverged``).
+  the chain at the current observation: generic posture at the observed root, lengths
+  kept, P0 (``divergences``, ``diverged``).
 * Anatomical limits (config/limits.yaml): after every step the posterior mean's angles
   are clipped into their range of motion, and an angular velocity pointing further out
   of a clipped bound is zeroed (the covariance is left as it is). So no output frame
@@ -252,6 +255,7 @@ class ChainFilter:
 
     def _new_ukf(self, x0: np.ndarray) -> None:
         self._updates_since_init = 0
+        self._gate_run = np.zeros(self.chain.n_obs, dtype=int)
         P0 = np.diag(100.0 * self._q)
         repairs = self.ukf.repairs if self.ukf is not None else 0
         self.ukf = BatchedUKF(x0, P0) if self.engine == "fast" else FilterpyUKF(x0, P0)
@@ -279,12 +283,18 @@ class ChainFilter:
             return out
         return fx
 
-    def _reinit(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
-        """Restart at the observed root with the last posture and lengths, zero velocities, P0."""
-        x0 = self.state.copy()
+    def _reinit(self, time_s: float, positions_m: np.ndarray, states: np.ndarray, generic: bool = False) -> None:
+        """Restart at the observed root with zero velocities and P0, keeping the lengths and
+        either the last posture (a person back in view) or the generic one (after divergence,
+        when the last posture is what went wrong)."""
+        if generic:
+            x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)
+            x0[self.chain.length_idx] = self.state[self.chain.length_idx]
+        else:
+            x0 = self.state.copy()
+            x0[3:6] = 0.0
+            x0[self.chain.vel_idx] = 0.0
         x0[0:3] = positions_m[ROOT]
-        x0[3:6] = 0.0
-        x0[self.chain.vel_idx] = 0.0
         self._new_ukf(x0)
         self.counters.reinits += 1
 
@@ -316,7 +326,7 @@ class ChainFilter:
             bad = n_gated * 2 >= n_obs + n_gated or nis > 10.0 * 3 * max(n_obs, 1)
             self.counters.bad_run = self.counters.bad_run + 1 if bad else 0
             if self.counters.bad_run >= self.profile.divergence_frames and self._usable_root(positions_m, states):
-                self._reinit(time_s, positions_m, states)
+                self._reinit(time_s, positions_m, states, generic=True)
                 self.counters.divergences += 1
                 self.counters.bad_run = 0
                 diverged = True
@@ -372,6 +382,11 @@ class ChainFilter:
                 d2 = mahalanobis2(z)
                 z, d2, swapped = self._unswap(z, d2, mask, mahalanobis2)
                 gated = ~(d2 <= self.profile.gate_chi2)  # NaN counts as gated
+                # A joint refused for gate_max_frames frames in a row is moving in a way the
+                # profile did not expect, not jumping: let it through (finite values only).
+                run = self._gate_run[mask]
+                gated &= ~((run >= self.profile.gate_max_frames) & np.isfinite(d2))
+                self._gate_run[mask] = np.where(gated, run + 1, 0)
             gated_mask, n_gated = 0, int(gated.sum())
             self._swapped = swapped
             if n_gated:

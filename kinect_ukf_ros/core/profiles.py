@@ -115,6 +115,8 @@ class Profile:
         Innovation gate per joint (squared Mahalanobis distance, 3 dof).
     divergence_frames : int
         Consecutive bad frames that re-initialise the chain.
+    gate_max_frames : int
+        A joint gated this many frames in a row passes the gate again.
     variances : dict
         ``{chain: {key: per-frame variance}}``, as tabled.
     velocity_units : {'per_frame', 'per_second'}
@@ -130,6 +132,7 @@ class Profile:
     angle_prior_sd_rad: float
     gate_chi2: float
     divergence_frames: int
+    gate_max_frames: int
     variances: Mapping[str, Mapping[str, float]]
     description: str = ""
     velocity_units: str = "per_frame"
@@ -159,6 +162,7 @@ class Profile:
             "angle_prior_sd_rad": self.angle_prior_sd_rad,
             "gate_chi2": self.gate_chi2,
             "divergence_frames": self.divergence_frames,
+            "gate_max_frames": self.gate_max_frames,
             "velocity_units": self.velocity_units,
         }
         for c in CHAIN_NAMES:
@@ -191,7 +195,7 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
     if units not in VELOCITY_UNITS:
         raise ProfileError(f"profile {name!r}: velocity_units must be one of {VELOCITY_UNITS}, got {units!r}")
     ints = {}
-    for key, default in (("calibration_frames", 30), ("divergence_frames", 15)):
+    for key, default in (("calibration_frames", 30), ("divergence_frames", 15), ("gate_max_frames", 5)):
         v = d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 1:
             raise ProfileError(f"profile {name!r}: {key} must be a positive integer, got {v!r}")
@@ -215,6 +219,7 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
         initial_posture=posture,
         calibration_frames=ints["calibration_frames"],
         divergence_frames=ints["divergence_frames"],
+        gate_max_frames=ints["gate_max_frames"],
         variances=variances,
         description=str(d.get("description", "")),
         velocity_units=units,
