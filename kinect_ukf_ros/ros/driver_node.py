@@ -17,6 +17,11 @@
     ``end_grace_s`` for subscribers to take the last frames and exits 0.
 Every frame is published, also one with no body (a MarkerArray holding only the DELETEALL
 marker that carries the stamp), so downstream filters can predict through gaps.
+``max_frames`` (replay) ends the replay after that many frames (with ``loop``: a long soak
+from a short recording). ``kinect/driver_status`` (diagnostic_msgs/DiagnosticStatus, latched;
+every ``diagnostics_period_s`` and once at the end of a replay; the merger carries it into
+``/diagnostics``): frames published, and replay frames published more than one frame period
+behind their schedule (the machine cannot keep up with ``rate``).
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ import sys
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from visualization_msgs.msg import MarkerArray
 
@@ -32,7 +38,7 @@ from ..core.skeleton import FRAME_PERIOD_S
 from . import conversions as conv
 from . import graph
 from .kinect_source import KinectUnavailable, frame_from_body_frame, open_kinect
-from .node_util import FRAME_QOS, declare, run
+from .node_util import FRAME_QOS, LATCHED_QOS, declare, run
 
 REPLAY_HINT = ("use source:=replay file:=<recording> to play a recording instead "
                "(e.g. `kinect-ukf launch --replay FILE`)")
@@ -59,14 +65,34 @@ class DriverNode(Node):
                 read_only=True)
         declare(self, "sensor_timeout_s", 5.0, "Kinect: seconds to wait for the first body frame.", read_only=True)
         declare(self, "poll_period_s", 0.005, "Kinect: polling period of the body stream (s).", read_only=True)
+        declare(self, "max_frames", 0, "Replay: stop after this many frames (0: no limit; with loop, a long "
+                "replay of a short recording).", read_only=True)
+        declare(self, "diagnostics_period_s", 1.0, "Period (s) of kinect/driver_status.", read_only=True)
         self.pub = self.create_publisher(MarkerArray, graph.BODIES_TOPIC, FRAME_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, graph.DRIVER_STATUS_TOPIC, LATCHED_QOS)
         self.frames_published = 0
+        self.frames_behind = 0  # replay frames published more than a frame period after they were due
+        self.max_behind_s = 0.0
+        self.replay_finished = False
+        self.create_timer(float(self.get_parameter("diagnostics_period_s").value), self._publish_diagnostics)
         if source == "kinect":
             self._start_kinect()
         elif source == "replay":
             self._start_replay()
         else:
             self._fail(f"source must be 'kinect' or 'replay', got {source!r}", code=2)
+
+    def _publish_diagnostics(self) -> None:
+        st = DiagnosticStatus(name=self.get_fully_qualified_name(), hardware_id="kinect_v2")
+        if self.frames_behind:
+            st.level = DiagnosticStatus.WARN
+            st.message = f"{self.frames_behind} frames published late (up to {self.max_behind_s:.3f} s)"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, "finished" if self.replay_finished else "ok"
+        values = {"frames_published": self.frames_published, "frames_behind_schedule": self.frames_behind,
+                  "max_behind_s": f"{self.max_behind_s:.4f}", "finished": str(self.replay_finished).lower()}
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        self.pub_status.publish(st)
 
     def _fail(self, message: str, code: int = 1) -> None:
         self.get_logger().error(message)
@@ -142,19 +168,30 @@ class DriverNode(Node):
         pass_s = (frames[-1].time_s - t0) + FRAME_PERIOD_S
         start_ns = self.get_clock().now().nanoseconds
         start_mono = time.monotonic()
+        max_frames = int(self.get_parameter("max_frames").value)
+        late_after = FRAME_PERIOD_S / rate
         k = 0
         while not self._stop.is_set():
             for frame in frames:
+                if 0 < max_frames <= self.frames_published:
+                    break
                 t_rec = k * pass_s + (frame.time_s - t0)
                 due = start_mono + t_rec / rate
                 delay = due - time.monotonic()
                 if delay > 0 and self._stop.wait(delay):
                     return
+                if -delay > late_after:
+                    self.frames_behind += 1
+                    self.max_behind_s = max(self.max_behind_s, -delay)
                 self._publish(frame, start_ns + round(t_rec * 1e9 / rate))
             k += 1
-            if not loop:
+            if not loop or 0 < max_frames <= self.frames_published:
                 break
-        self.get_logger().info(f"replay finished: {self.frames_published} frames published")
+        self.replay_finished = True
+        self._publish_diagnostics()
+        self.get_logger().info(f"replay finished: {self.frames_published} frames published"
+                               + (f", {self.frames_behind} of them more than {late_after * 1e3:.1f} ms late "
+                                  f"(up to {self.max_behind_s:.3f} s)" if self.frames_behind else ""))
         if self._stop.wait(float(self.get_parameter("end_grace_s").value)):
             return
         self.done = True

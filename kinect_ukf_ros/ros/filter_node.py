@@ -23,6 +23,7 @@ takes effect from the next frame, keeping the filter state (ChainFilter.set_prof
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -45,6 +46,10 @@ from . import profile_params as pp
 from .node_util import FRAME_QOS, LATCHED_QOS, declare, run
 
 _EDITABLE = ("exercise", "lost_timeout_s", "status_period_s", "frame_id", "marker_convention")
+#: Why a whole input frame is not filtered (status key ``frames_dropped_<reason>``).
+FRAME_DROP_REASONS = ("stale_stamp", "duplicate_stamp", "future_stamp", "no_stamp", "queue_overflow")
+#: Why single markers of a frame are not used (status key ``markers_dropped_<reason>``).
+MARKER_DROP_REASONS = ("unknown_marker", "nan_pose")
 
 
 class FilterNode(Node):
@@ -73,6 +78,12 @@ class FilterNode(Node):
                 "'azure_k4abt' (Azure Kinect ROS driver body_tracking_data).")
         declare(self, "frame_id", conv.DEFAULT_FRAME_ID, "frame_id of the published state.")
         declare(self, "status_period_s", 1.0, "Period (s) of the status message.")
+        declare(self, "max_future_stamp_s", 10.0,
+                "A frame stamped more than this (s) ahead of the node's clock is dropped (future_stamp), so "
+                "one wild stamp cannot make the following frames look stale; 0 disables the check.")
+        declare(self, "drop_log_period_s", 10.0,
+                "Repeated drops of one reason are logged at most once per this period (s), with their count.",
+                read_only=True)
 
         try:
             defaults = load_profiles(profiles_file or None)
@@ -102,8 +113,14 @@ class FilterNode(Node):
         self._pending: dict[float, object] = {}  # time_s -> input stamp, until its result is out
         self._profile_since_ns = 0
         self._profile_pending_since = True
-        self._stats = {"frames_in": 0, "results_out": 0, "no_participant": 0, "dropped_unknown_id": 0,
-                       "dropped_non_finite": 0}
+        # Accounting of every frame taken from kinect/bodies (status): frames_in = results_out +
+        # frames_dropped_{stale,duplicate,future}_stamp + frames_before_person + frames_dropped_filter +
+        # frames_discarded_reset + frames_pending. frames_dropped_queue_overflow never reached the node.
+        self._stats = {"frames_in": 0, "results_out": 0, "no_participant": 0, "frames_before_person": 0,
+                       "frames_dropped_filter": 0, "frames_discarded_reset": 0, "frames_pending": 0}
+        self._drops = conv.DropLog(float(self.get_parameter("drop_log_period_s").value))
+        self._seq = conv.SequenceGaps()
+        self._last_stamp_ns: int | None = None
         self._nis_sum, self._nis_n = 0.0, 0
         self._last_result = None
 
@@ -111,7 +128,7 @@ class FilterNode(Node):
             JointState, graph.CHAIN_STATE_TOPIC.format(chain=self.chain.name), FRAME_QOS)
         self.pub_status = self.create_publisher(
             DiagnosticStatus, graph.CHAIN_STATUS_TOPIC.format(chain=self.chain.name), LATCHED_QOS)
-        self.create_subscription(MarkerArray, graph.BODIES_TOPIC, self._on_bodies, FRAME_QOS)
+        self.create_subscription(MarkerArray, graph.BODIES_TOPIC, self._on_bodies, FRAME_QOS)  # (msg, info)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._status_timer = self.create_timer(self.get_parameter("status_period_s").value, self._publish_status)
         # Registered after declaring: declare_parameter runs these callbacks too.
@@ -137,6 +154,9 @@ class FilterNode(Node):
             if name in ("lost_timeout_s", "status_period_s"):
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
                     return SetParametersResult(successful=False, reason=f"{name} must be a positive number")
+            elif name == "max_future_stamp_s":
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+                    return SetParametersResult(successful=False, reason=f"{name} must be a number >= 0")
             elif name == "marker_convention" and value not in conv.CONVENTIONS:
                 return SetParametersResult(successful=False,
                                            reason=f"marker_convention must be one of {conv.CONVENTIONS}")
@@ -169,19 +189,49 @@ class FilterNode(Node):
                                                    self._publish_status)
 
     # -- frames --------------------------------------------------------------------------
-    def _on_bodies(self, msg: MarkerArray) -> None:
-        if not msg.markers:  # a foreign publisher's "no body" frame has no header: use our clock
-            now = self.get_clock().now().to_msg()
-            decoded = conv.DecodedFrame(conv.ns_from_time_msg(now), now, "", conv.Frame(0.0, []))
-        else:
-            decoded = conv.frame_from_markers(msg, convention=self.get_parameter("marker_convention").value)
+    def _drop(self, reason: str, n: int = 1, what: str = "") -> None:
+        """Count ``n`` dropped items of ``reason``; log one line now and then (DropLog), never a flood."""
+        line = self._drops.add(reason, n, time.monotonic(), what)
+        if line:
+            self.get_logger().warning(line)
+
+    def _frame_accepted(self, stamp_ns: int) -> bool:
+        """False (and counted) for a frame whose stamp is not after the last one, or far ahead of now."""
+        last = self._last_stamp_ns
+        if last is not None and stamp_ns == last:
+            self._drop("duplicate_stamp", what=f"stamp {stamp_ns} ns again")
+            return False
+        if last is not None and stamp_ns < last:
+            self._drop("stale_stamp", what=f"stamp {(last - stamp_ns) * 1e-9:.3f} s before the last frame's")
+            return False
+        max_future = float(self.get_parameter("max_future_stamp_s").value)
+        ahead_s = (stamp_ns - self.get_clock().now().nanoseconds) * 1e-9
+        if max_future > 0 and ahead_s > max_future:
+            self._drop("future_stamp", what=f"stamp {ahead_s:.1f} s ahead of this node's clock")
+            return False
+        self._last_stamp_ns = stamp_ns
+        return True
+
+    def _on_bodies(self, msg: MarkerArray, info) -> None:  # info: rclpy message info (sequence number)
+        self._drop("queue_overflow", self._seq.update(conv.sequence_number(info)),
+                   "kinect/bodies messages lost before this node took them: it is not keeping up")
+        self._stats["frames_in"] += 1
+        if not msg.markers:
+            # A foreign publisher's "no body" frame has no header, so no capture stamp. Stamping it with
+            # this node's clock would mix time bases (a live driver's stamps lag the clock by its latency,
+            # so the next real frames would look stale): it is left out; the next stamped frame predicts
+            # over the whole gap.
+            self._drop("no_stamp", what="empty MarkerArray: no header, so no capture stamp")
+            return
+        decoded = conv.frame_from_markers(msg, convention=self.get_parameter("marker_convention").value)
+        self._drop("unknown_marker", decoded.dropped_unknown_id, "markers whose id is no joint")
+        self._drop("nan_pose", decoded.dropped_non_finite, "markers with a non-finite position")
+        if not self._frame_accepted(decoded.stamp_ns):
+            return
         if self._origin_ns is None:
             self._origin_ns = decoded.stamp_ns
         time_s = (decoded.stamp_ns - self._origin_ns) * 1e-9
         decoded.frame.time_s = time_s
-        self._stats["frames_in"] += 1
-        self._stats["dropped_unknown_id"] += decoded.dropped_unknown_id
-        self._stats["dropped_non_finite"] += decoded.dropped_non_finite
         if self._profile_pending_since:
             self._profile_since_ns = decoded.stamp_ns
             self._profile_pending_since = False
@@ -194,7 +244,13 @@ class FilterNode(Node):
             positions, states = body.positions_m, body.states
         self._pending[time_s] = decoded.stamp
         frame_id = decoded.frame_id or self.get_parameter("frame_id").value
-        for result in self.filter.push(time_s, positions, states):
+        counters = self.filter.counters
+        ignored, dropped = counters.ignored, counters.dropped
+        results = self.filter.push(time_s, positions, states)
+        counters = self.filter.counters
+        self._stats["frames_before_person"] += counters.ignored - ignored
+        self._stats["frames_dropped_filter"] += counters.dropped - dropped
+        for result in results:
             stamp = self._pending.get(result.time_s)
             if stamp is None:  # not expected: the filter echoes the pushed times
                 stamp = conv.time_msg_from_ns(self._origin_ns + round(result.time_s * 1e9))
@@ -211,6 +267,7 @@ class FilterNode(Node):
                 del self._pending[t]
 
     def _on_reset(self, request, response):
+        self._stats["frames_discarded_reset"] += self._frames_pending()
         self.filter.reset()
         self.tracker.reset()
         self._pending.clear()
@@ -221,6 +278,13 @@ class FilterNode(Node):
         return response
 
     # -- status --------------------------------------------------------------------------
+    def _frames_pending(self) -> int:
+        """Frames taken in and not yet out (the calibration window, until it fills)."""
+        s = self._stats
+        dropped = sum(self._drops.counts.get(r, 0) for r in FRAME_DROP_REASONS if r != "queue_overflow")
+        return s["frames_in"] - s["results_out"] - dropped - s["frames_before_person"] \
+            - s["frames_dropped_filter"] - s["frames_discarded_reset"]
+
     def _publish_status(self) -> None:
         r = self._last_result
         nis_mean = self._nis_sum / self._nis_n if self._nis_n else 0.0
@@ -236,7 +300,13 @@ class FilterNode(Node):
             "reinits": str(r.reinits if r else 0),
             "dropped_frames": str(r.dropped if r else 0),
             "rejected_updates": str(r.rejected_updates if r else 0),
-            **{k: str(v) for k, v in self._stats.items()},
+            # The core's robustness counters (cumulative since the last reset / re-calibration).
+            **{k: str(getattr(r, k, 0) if r else 0) for k in ("gated_total", "swaps_total", "divergences",
+                                                               "clipped_total")},
+            **{k: str(v) for k, v in self._stats.items() if k != "frames_pending"},
+            "frames_pending": str(self._frames_pending()),
+            **{f"frames_dropped_{k}": str(self._drops.counts.get(k, 0)) for k in FRAME_DROP_REASONS},
+            **{f"markers_dropped_{k}": str(self._drops.counts.get(k, 0)) for k in MARKER_DROP_REASONS},
         }
         st = DiagnosticStatus()
         st.name = self.get_fully_qualified_name()

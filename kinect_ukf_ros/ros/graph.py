@@ -27,6 +27,7 @@ MERGER_NAME = "kinect_ukf_merger"
 BODIES_TOPIC = "kinect/bodies"
 CHAIN_STATE_TOPIC = "kinect_ukf/{chain}/state"
 CHAIN_STATUS_TOPIC = "kinect_ukf/{chain}/status"
+DRIVER_STATUS_TOPIC = "kinect/driver_status"  # diagnostic_msgs/DiagnosticStatus, latched
 JOINT_STATES_TOPIC = "kinect_ukf/joint_states"
 SKELETON_TOPIC = "kinect_ukf/skeleton"
 LINK_LENGTHS_TOPIC = "kinect_ukf/link_lengths"

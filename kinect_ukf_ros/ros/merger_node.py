@@ -48,6 +48,19 @@ class _ChainIn:
         self.window = deque()  # (arrival monotonic s, latency s, nis or None)
         self.last = None  # last StepResult
         self.status: dict[str, str] = {}
+        self.seq = conv.SequenceGaps()  # messages of this chain lost on the way (queue overflow)
+        self.late = 0  # results whose frame had already gone out without them
+        self.non_finite = 0  # results holding NaN/inf (not from our filter_node): ignored
+        self.reported_drops = 0  # drops counted up to the last diagnostics (WARN when it grows)
+
+    def drops(self) -> dict[str, int]:
+        """Frames this chain dropped or lost, by reason: the filter's own (its status) and the merger's."""
+        out = {k[len("frames_dropped_"):]: int(v) for k, v in self.status.items()
+               if k.startswith("frames_dropped_") and v.lstrip("-").isdigit()}
+        out["merger_queue_overflow"] = self.seq.lost
+        out["merger_late"] = self.late
+        out["merger_non_finite"] = self.non_finite
+        return out
 
 
 class MergerNode(Node):
@@ -63,9 +76,17 @@ class MergerNode(Node):
         declare(self, "diagnostics_period_s", 1.0, "Period (s) of /diagnostics.", read_only=True)
         declare(self, "frame_id", conv.DEFAULT_FRAME_ID,
                 "frame_id of kinect_ukf/skeleton when the chains' messages carry none.")
+        declare(self, "max_pending_frames", 1000,
+                "Frames waiting for their other chain are capped at this many: beyond it the oldest go out "
+                "with the chain they have (bounded memory whatever the input).", read_only=True)
+        declare(self, "drop_log_period_s", 10.0,
+                "Repeated drops of one reason are logged at most once per this period (s), with their count.",
+                read_only=True)
+        self._drops = conv.DropLog(float(self.get_parameter("drop_log_period_s").value))
         self.inputs = {c: _ChainIn(c) for c in CHAIN_NAMES}
         self.pending: dict[int, dict] = {}  # stamp ns -> {"arrival": s, "stamp": Time, "frame_id": str, chain: result}
-        self.out = {"merged": 0, "partial": 0, "non_finite_skipped": 0, "late_dropped": 0}
+        self.out = {"merged": 0, "partial": 0, "non_finite_skipped": 0, "late_dropped": 0, "pending_overflow": 0,
+                    "lower_only": 0, "upper_only": 0}
         self.last_out_ns = -1
         self.first_arrival: float | None = None
         self.pub_joint_states = self.create_publisher(JointState, graph.JOINT_STATES_TOPIC, FRAME_QOS)
@@ -74,9 +95,12 @@ class MergerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, graph.DIAGNOSTICS_TOPIC, 10)
         for c in CHAIN_NAMES:
             self.create_subscription(JointState, graph.CHAIN_STATE_TOPIC.format(chain=c),
-                                     lambda msg, c=c: self._on_state(c, msg), FRAME_QOS)
+                                     lambda msg, info, c=c: self._on_state(c, msg, info), FRAME_QOS)
             self.create_subscription(DiagnosticStatus, graph.CHAIN_STATUS_TOPIC.format(chain=c),
                                      lambda msg, c=c: self._on_status(c, msg), LATCHED_QOS)
+        self.driver_status: DiagnosticStatus | None = None
+        self.create_subscription(DiagnosticStatus, graph.DRIVER_STATUS_TOPIC,
+                                 lambda msg: setattr(self, "driver_status", msg), LATCHED_QOS)
         self.create_timer(0.05, self._flush_stale)
         self.create_timer(self.get_parameter("diagnostics_period_s").value, self._publish_diagnostics)
 
@@ -84,14 +108,26 @@ class MergerNode(Node):
     def _on_status(self, chain: str, msg: DiagnosticStatus) -> None:
         self.inputs[chain].status = {kv.key: kv.value for kv in msg.values}
 
-    def _on_state(self, chain: str, msg: JointState) -> None:
+    def _drop(self, reason: str, n: int = 1, what: str = "") -> None:
+        line = self._drops.add(reason, n, time.monotonic(), what)
+        if line:
+            self.get_logger().warning(line)
+
+    def _on_state(self, chain: str, msg: JointState, info=None) -> None:
         now = time.monotonic()
         inp = self.inputs[chain]
+        lost = inp.seq.update(conv.sequence_number(info))
+        self._drop(f"{chain}_queue_overflow", lost, f"kinect_ukf/{chain}/state messages lost before this node "
+                   "took them: it is not keeping up")
         try:
             result = conv.result_from_state_msg(msg, inp.chain, inp.status.get("profile", ""))
-        except (KeyError, IndexError):
+        except (KeyError, IndexError, ValueError, TypeError):
             self.get_logger().warning(f"{chain} state message without the expected entries: ignored",
                                       throttle_duration_sec=5.0)
+            return
+        if not (np.isfinite(msg.position).all() and np.isfinite(msg.velocity).all()):
+            inp.non_finite += 1
+            self._drop(f"{chain}_non_finite", 1, "state messages holding NaN/inf")
             return
         stamp_ns = conv.ns_from_time_msg(msg.header.stamp)
         latency = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
@@ -103,6 +139,9 @@ class MergerNode(Node):
         inp.window.append((now, latency, None if result.predict_only else result.nis))
         if stamp_ns <= self.last_out_ns:  # its frame already went out without it
             self.out["late_dropped"] += 1
+            inp.late += 1
+            self._drop(f"{chain}_late", 1, "results whose frame had gone out without them (a calibration "
+                       "burst after a restart, or a chain lagging more than chain_timeout_s)")
             return
         entry = self.pending.setdefault(stamp_ns, {"arrival": now, "stamp": msg.header.stamp,
                                                    "frame_id": msg.header.frame_id})
@@ -111,6 +150,11 @@ class MergerNode(Node):
             self._emit_until(stamp_ns)
         elif self._silent(self._other(chain), now):
             self._emit_until(stamp_ns)
+        elif len(self.pending) > int(self.get_parameter("max_pending_frames").value):
+            oldest = min(self.pending)
+            self.out["pending_overflow"] += 1
+            self._drop("pending_overflow", 1, "frames sent out with one chain: the other never delivered them")
+            self._emit_until(oldest)
 
     @staticmethod
     def _other(chain: str) -> str:
@@ -164,6 +208,8 @@ class MergerNode(Node):
         self.pub_lengths.publish(lengths)
         self.last_out_ns = stamp_ns
         self.out["merged" if len(merged.chains) == 2 else "partial"] += 1
+        if len(merged.chains) == 1:
+            self.out[f"{merged.chains[0]}_only"] += 1
 
     # -- diagnostics ---------------------------------------------------------------------
     def _publish_diagnostics(self) -> None:
@@ -179,6 +225,9 @@ class MergerNode(Node):
             lat = np.array([w[1] for w in inp.window]) * 1e3
             nis = [w[2] for w in inp.window if w[2] is not None]
             st = DiagnosticStatus(name=f"{self.get_name()}: {c} chain", hardware_id="kinect_v2")
+            drops = inp.drops()
+            new_drops = sum(drops.values()) - inp.reported_drops
+            inp.reported_drops += new_drops
             if silent[c] and not silent[self._other(c)]:
                 st.level, st.message = DiagnosticStatus.ERROR, (
                     f"no {c} chain message for more than {self.get_parameter('chain_timeout_s').value} s; "
@@ -187,6 +236,9 @@ class MergerNode(Node):
                 st.level, st.message = DiagnosticStatus.WARN, "no input"
             elif inp.status.get("calibrated") == "false":
                 st.level, st.message = DiagnosticStatus.WARN, "calibrating"
+            elif new_drops > 0:
+                st.level, st.message = DiagnosticStatus.WARN, f"{new_drops} frames dropped in the last period: " + \
+                    ", ".join(f"{k} {v}" for k, v in drops.items() if v)
             else:
                 st.level, st.message = DiagnosticStatus.OK, "ok"
             r = inp.last
@@ -202,16 +254,30 @@ class MergerNode(Node):
                 "recoveries_rejected_updates": str(r.rejected_updates if r else 0),
                 "dropped_frames": str(r.dropped if r else 0),
                 "messages": str(inp.count),
+                # The chain's robustness counters (core.chain_filter, cumulative since its calibration).
+                "gated_total": str(r.gated_total if r else 0),
+                "swaps_total": str(r.swaps_total if r else 0),
+                "divergences": str(r.divergences if r else 0),
+                "clipped_total": str(r.clipped_total if r else 0),
+                # Frames dropped, by reason: the filter's (filter_frames_dropped_*) and the merger's.
+                "merger_dropped_queue_overflow": str(inp.seq.lost),
+                "merger_dropped_late": str(inp.late),
+                "merger_dropped_non_finite": str(inp.non_finite),
             }
-            for k in ("frames_in", "no_participant", "dropped_unknown_id", "dropped_non_finite"):
-                if k in inp.status:
-                    values[f"filter_{k}"] = inp.status[k]
+            for k, v in inp.status.items():
+                if k.startswith(("frames_", "markers_")) or k in ("results_out", "no_participant"):
+                    values[f"filter_{k}"] = v
             st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
             arr.status.append(st)
         out = DiagnosticStatus(name=f"{self.get_name()}: output", hardware_id="kinect_v2",
                                level=DiagnosticStatus.OK, message="ok")
         out.values = [KeyValue(key=k, value=str(v)) for k, v in self.out.items()]
+        out.values.append(KeyValue(key="pending", value=str(len(self.pending))))
         arr.status.append(out)
+        if self.driver_status is not None:  # the driver's own counts (frames published, late)
+            drv = self.driver_status
+            arr.status.append(DiagnosticStatus(name=f"{self.get_name()}: driver", hardware_id=drv.hardware_id,
+                                               level=drv.level, message=drv.message, values=list(drv.values)))
         self.pub_diag.publish(arr)
 
 
