@@ -1,0 +1,315 @@
+"""Hostile input on kinect/bodies: the nodes keep running, publish nothing non-finite, and count
+every drop with its reason (filter status and the merger's /diagnostics), logging each reason
+once instead of per message."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from conftest_ros import requires_rclpy
+from ros_helpers import SHIPPED, graph_for_test
+
+pytestmark = requires_rclpy
+
+
+# --- no DDS: the accounting helpers ---------------------------------------------------------
+
+def test_sequence_gaps_count_lost_messages_and_a_restarted_publisher_sets_a_new_baseline():
+    from kinect_ukf_ros.ros.conversions import SequenceGaps, sequence_number
+
+    g = SequenceGaps()
+    assert [g.update(s) for s in (7, 8, 12, 13)] == [0, 0, 3, 0]  # first message: baseline, not a loss
+    assert [g.update(s) for s in (1, 2, 5)] == [0, 0, 2]  # a new publisher (restart) starts again at 1
+    assert (g.lost, g.restarts) == (5, 1)
+    assert g.update(None) == 0 and g.lost == 5
+    assert sequence_number({"publication_sequence_number": 9}) == 9
+    assert sequence_number({"publication_sequence_number": 0}) is None and sequence_number(None) is None
+
+
+def test_drop_log_says_the_first_drop_then_at_most_once_per_period_with_the_count():
+    from kinect_ukf_ros.ros.conversions import DropLog
+
+    log = DropLog(period_s=10.0)
+    first = log.add("stale_stamp", 1, now_s=100.0)
+    assert first and "dropped 1 stale_stamp" in first
+    assert [log.add("stale_stamp", 1, now_s=100.0 + k) for k in range(1, 9)] == [None] * 8
+    assert log.add("nan_pose", 3, now_s=101.0)  # another reason: its own first line
+    later = log.add("stale_stamp", 2, now_s=111.0)
+    assert "dropped 10 more stale_stamp" in later and "(11 in all)" in later
+    assert log.counts == {"stale_stamp": 11, "nan_pose": 3}
+    assert log.add("stale_stamp", 0, now_s=200.0) is None and log.counts["stale_stamp"] == 11
+
+
+def test_chain_state_message_carries_the_core_robustness_counters():
+    from kinect_ukf_ros.core.chain_filter import StepResult
+    from kinect_ukf_ros.core.chains import get_chain
+    from kinect_ukf_ros.ros import conversions as conv
+
+    chain = get_chain("lower")
+    n = len(chain.dof_names)
+    r = StepResult(chain="lower", time_s=1.0, positions_m=np.zeros((chain.n_obs, 3)), angles_rad=np.zeros(n),
+                   velocities_rad_s=np.zeros(n), lengths_m=np.ones(len(chain.link_names)),
+                   root_velocity_m_s=np.zeros(3), nis=1.0, n_observed=9, predict_only=False,
+                   gated_total=11, n_gated=2, swaps_total=3, divergences=1, clipped_total=40)
+    msg = conv.state_msg_from_result(r, chain, conv.time_msg_from_ns(10**9))
+    back = conv.result_from_state_msg(msg, chain)
+    assert (back.gated_total, back.n_gated, back.swaps_total, back.divergences, back.clipped_total) == (11, 2, 3, 1, 40)
+    # A publisher of the older layout (no such entries) still reads, as zeros.
+    keep = [i for i, k in enumerate(msg.name) if k not in conv.CHAIN_COUNTERS]
+    msg.name = [msg.name[i] for i in keep]
+    msg.position = [msg.position[i] for i in keep]
+    msg.velocity = [msg.velocity[i] for i in keep]
+    assert conv.result_from_state_msg(msg, chain).gated_total == 0
+
+
+# --- real DDS: filters and merger as processes, the test publishing hostile frames ------------
+
+def non_finite_fields(msg, path="") -> list[str]:
+    """Every float field (at any depth, in sequences too) of a ROS message that is NaN or inf."""
+    bad = []
+    if isinstance(msg, float):
+        return [] if math.isfinite(msg) else [path]
+    if isinstance(msg, (list, tuple)) or (hasattr(msg, "dtype") and hasattr(msg, "__len__")):
+        arr = np.asarray(msg)
+        if arr.dtype.kind == "f":
+            return [] if np.isfinite(arr).all() else [path]
+        if arr.dtype == object or arr.dtype.kind not in "biuSU":
+            for i, m in enumerate(msg):
+                bad += non_finite_fields(m, f"{path}[{i}]")
+        return bad
+    if hasattr(msg, "get_fields_and_field_types"):
+        for name in msg.get_fields_and_field_types():
+            bad += non_finite_fields(getattr(msg, name), f"{path}.{name}")
+    return bad
+
+
+class Hostile:
+    """Builds the test's kinect/bodies messages from the shipped recording and tracks what the
+    filters must count (markers and frames, by reason)."""
+
+    def __init__(self):
+        from kinect_ukf_ros.io import read_recording
+
+        self.frames = [f for f in read_recording(SHIPPED).frames if f.bodies]
+        # Stamps well behind the nodes' clock, so 1200 frames at 30 Hz stay in the past.
+        self.base_ns = time.time_ns() - 120 * 10**9
+        self.k = 0
+        self.last_ns = None
+        self.expect = {"unknown_marker": 0, "nan_pose": 0, "stale_stamp": 0, "duplicate_stamp": 0,
+                       "future_stamp": 0, "no_stamp": 0}
+        self.six_body_stamps = []
+
+    def msg(self, stamp_ns=None, edit=None):
+        from kinect_ukf_ros.ros import conversions as conv
+
+        frame = self.frames[self.k % len(self.frames)]
+        if stamp_ns is None:
+            stamp_ns = self.base_ns + round(self.k * 1e9 / 30)
+            self.k += 1
+            self.last_ns = stamp_ns
+        msg = conv.markers_from_frame(frame, conv.time_msg_from_ns(stamp_ns))
+        if edit:
+            edit(msg)
+        return msg
+
+
+def test_hostile_bodies_keep_the_nodes_up_with_no_nan_out_and_every_drop_counted(ros_procs, ros_probe):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from kinect_ukf_ros.core.skeleton import JOINT_INDEX
+    from kinect_ukf_ros.ros import conversions as conv
+    from kinect_ukf_ros.ros import graph
+    from kinect_ukf_ros.ros.node_util import FRAME_QOS, LATCHED_QOS
+
+    big = FRAME_QOS.__class__(history=FRAME_QOS.history, depth=2000, reliability=FRAME_QOS.reliability,
+                              durability=FRAME_QOS.durability)
+    outputs = {t: ros_probe.subscribe(JointState, t, big) for t in
+               (graph.JOINT_STATES_TOPIC, graph.LINK_LENGTHS_TOPIC, graph.CHAIN_STATE_TOPIC.format(chain="lower"),
+                graph.CHAIN_STATE_TOPIC.format(chain="upper"))}
+    skeleton = ros_probe.subscribe(MarkerArray, graph.SKELETON_TOPIC, big)
+    status = {c: ros_probe.subscribe(DiagnosticStatus, graph.CHAIN_STATUS_TOPIC.format(chain=c), LATCHED_QOS)
+              for c in ("lower", "upper")}
+    diagnostics = ros_probe.subscribe(DiagnosticArray, graph.DIAGNOSTICS_TOPIC, 10)
+    pub = ros_probe.node.create_publisher(MarkerArray, graph.BODIES_TOPIC, FRAME_QOS)
+    specs = [s for s in graph_for_test(exercise="US", replay_file=SHIPPED) if s.name != graph.DRIVER_NAME]
+    ros_procs.start_graph(specs)
+    assert ros_probe.spin_until(lambda: pub.get_subscription_count() >= 2 and all(
+        s.get_publisher_count() >= 1 for s in ros_probe.subscriptions), timeout_s=30), "nodes did not come up"
+    ros_probe.spin_until(lambda: False, 0.5)
+
+    h = Hostile()
+    published = [0]
+
+    def send(msg, pause=0.004):
+        pub.publish(msg)
+        published[0] += 1
+        ros_probe.spin_until(lambda: False, pause)
+
+    for _ in range(40):  # calibration (30 frames) and a few filtered frames
+        send(h.msg())
+
+    # Missing joints: the legs and arms left out; then a body without spine_base; then only the head.
+    def drop_ids(keep):
+        def edit(msg):
+            msg.markers = [m for m in msg.markers if m.action != Marker.ADD or keep(m.id % 100)]
+        return edit
+
+    for _ in range(5):
+        send(h.msg(edit=drop_ids(lambda j: j < 10)))
+    send(h.msg(edit=drop_ids(lambda j: j != JOINT_INDEX["spine_base"])))
+    send(h.msg(edit=drop_ids(lambda j: j == JOINT_INDEX["head"])))
+
+    # Unknown marker ids: joint 40, joint 99, a negative id (3 per frame).
+    def unknown(msg):
+        for mid in (40, 99, -5):
+            m = Marker()
+            m.header = msg.markers[1].header
+            m.ns, m.id, m.type, m.action = msg.markers[1].ns, mid, Marker.SPHERE, Marker.ADD
+            m.pose.position.x, m.pose.position.z, m.color.a = 0.1, 2.0, 1.0
+            msg.markers.append(m)
+
+    for _ in range(5):
+        send(h.msg(edit=unknown))
+        h.expect["unknown_marker"] += 3
+
+    # NaN / inf poses (3 markers per frame), a NaN orientation and a NaN tracking state (alpha).
+    def nan_pose(msg):
+        msg.markers[3].pose.position.x = float("nan")
+        msg.markers[5].pose.position.y = float("inf")
+        msg.markers[7].pose.position.z = float("-inf")
+        msg.markers[9].pose.orientation.w = float("nan")
+        msg.markers[11].color.a = float("nan")
+
+    for _ in range(5):
+        send(h.msg(edit=nan_pose))
+        h.expect["nan_pose"] += 3
+    # A whole body of NaN positions.
+    send(h.msg(edit=lambda msg: [setattr(m.pose.position, "x", float("nan")) for m in msg.markers[1:]]))
+    h.expect["nan_pose"] += 25
+
+    # Six bodies at once: the followed one and five others, farther away, each with its own id.
+    def six(msg):
+        joints = [m for m in msg.markers if m.action == Marker.ADD]
+        for b in range(1, 6):
+            for m in joints:
+                c = Marker()
+                c.header, c.type, c.action, c.color = m.header, m.type, m.action, m.color
+                c.ns, c.id = f"body_{1000 + b}", b * 100 + m.id % 100
+                c.pose.position.x, c.pose.position.y = m.pose.position.x + 0.3 * b, m.pose.position.y
+                c.pose.position.z = m.pose.position.z + 0.5 * b
+                c.pose.orientation = m.pose.orientation
+                msg.markers.append(c)
+
+    for _ in range(5):
+        send(h.msg(edit=six))
+        h.six_body_stamps.append(h.last_ns)
+
+    # Stamps out of order, a duplicate, one far in the future, and an array with no marker (no stamp).
+    send(h.msg())
+    send(h.msg(stamp_ns=h.last_ns - 5 * 33_333_333))
+    h.expect["stale_stamp"] += 1
+    send(h.msg(stamp_ns=h.last_ns))
+    h.expect["duplicate_stamp"] += 1
+    send(h.msg(stamp_ns=time.time_ns() + 3600 * 10**9))
+    h.expect["future_stamp"] += 1
+    send(MarkerArray())
+    h.expect["no_stamp"] += 1
+    for _ in range(10):
+        send(h.msg())
+
+    # Everything so far was taken (paced); then a burst of 1000 messages at once.
+    def taken_all():
+        return all(status[c] and int(dict((kv.key, kv.value) for kv in status[c][-1].values)["frames_in"])
+                   == published[0] for c in status)
+
+    assert ros_probe.spin_until(taken_all, timeout_s=15), "the paced frames were not all taken"
+    burst = [h.msg() for _ in range(1000)]
+    for m in burst:
+        pub.publish(m)
+    published[0] += len(burst)
+    for _ in range(20):
+        send(h.msg(), pause=0.03)
+
+    def final(c):
+        if not status[c]:
+            return None
+        v = dict((kv.key, kv.value) for kv in status[c][-1].values)
+        return v if int(v["frames_in"]) + int(v["frames_dropped_queue_overflow"]) == published[0] \
+            and int(v["frames_pending"]) == 0 else None
+
+    assert ros_probe.spin_until(lambda: final("lower") and final("upper"), timeout_s=40), \
+        {c: dict((kv.key, kv.value) for kv in status[c][-1].values) for c in status if status[c]}
+    ros_probe.spin_until(lambda: False, 2.5)  # the merger's last states and diagnostics
+
+    alive = {n: p.poll() for n, p, _ in ros_procs.procs}
+    assert all(rc is None for rc in alive.values()), f"a node died: {alive}"
+
+    for c in ("lower", "upper"):
+        v = final(c)
+        print(c, {k: x for k, x in v.items() if k.startswith(("frames_", "markers_", "results"))})  # shown with -s
+        for reason, n in h.expect.items():
+            key = ("markers_dropped_" if reason in ("unknown_marker", "nan_pose") else "frames_dropped_") + reason
+            assert int(v[key]) == n, (c, key, v[key], n)
+        lost = int(v["frames_dropped_queue_overflow"])
+        assert 0 < lost < 1000, lost  # a burst of 1000 overflows a 200-deep queue; what was lost is counted
+        frame_drops = sum(int(v[f"frames_dropped_{r}"]) for r in ("stale_stamp", "duplicate_stamp",
+                                                                 "future_stamp", "no_stamp"))
+        # Every frame taken in went out or is counted.
+        assert int(v["frames_in"]) == int(v["results_out"]) + frame_drops + int(v["frames_before_person"]) \
+            + int(v["frames_dropped_filter"]) + int(v["frames_discarded_reset"]) + int(v["frames_pending"])
+        assert int(v["results_out"]) == len(outputs[graph.CHAIN_STATE_TOPIC.format(chain=c)])
+        for k in ("gated_total", "swaps_total", "divergences", "clipped_total", "dropped_frames"):
+            assert v[k].isdigit(), (k, v[k])
+
+    # Nothing non-finite anywhere in any output message.
+    for topic, msgs in [*outputs.items(), (graph.SKELETON_TOPIC, skeleton)]:
+        assert msgs, f"nothing on {topic}"
+        bad = [(topic, i, f) for i, m in enumerate(msgs) for f in non_finite_fields(m)]
+        assert not bad, bad[:5]
+    stamps = [conv.ns_from_time_msg(m.header.stamp) for m in outputs[graph.JOINT_STATES_TOPIC]]
+    assert stamps == sorted(set(stamps))
+
+    # With six bodies in view the filter kept following the same person (the others are >= 0.5 m farther).
+    lower = {conv.ns_from_time_msg(m.header.stamp): m for m in outputs[graph.CHAIN_STATE_TOPIC.format(chain="lower")]}
+    for s in h.six_body_stamps:
+        m = lower[s]
+        z = m.position[list(m.name).index("spine_base_z")]
+        k = round((s - h.base_ns) * 30 / 1e9)
+        z_obs = h.frames[k % len(h.frames)].bodies[0].positions_m[JOINT_INDEX["spine_base"], 2]
+        assert abs(z - z_obs) < 0.15, (z, z_obs)
+
+    # The merger's /diagnostics carry each chain's drop counts by reason and its robustness counters.
+    per_chain = {}
+    for arr in diagnostics:
+        for st in arr.status:
+            for c in ("lower", "upper"):
+                if st.name.endswith(f"{c} chain"):
+                    per_chain[c] = dict((kv.key, kv.value) for kv in st.values)
+    for c in ("lower", "upper"):
+        d, v = per_chain[c], final(c)
+        for key in ("frames_dropped_stale_stamp", "frames_dropped_duplicate_stamp", "frames_dropped_future_stamp",
+                    "frames_dropped_no_stamp", "frames_dropped_queue_overflow", "markers_dropped_unknown_marker",
+                    "markers_dropped_nan_pose"):
+            assert d[f"filter_{key}"] == v[key], (c, key)
+        assert {"gated_total", "swaps_total", "divergences", "clipped_total", "merger_dropped_queue_overflow",
+                "merger_dropped_late"} <= set(d)
+    assert any(st.level == DiagnosticStatus.WARN and "queue_overflow" in st.message
+               for arr in diagnostics for st in arr.status if st.name.endswith("chain")), \
+        "a burst of drops turns the chain's diagnostics to WARN, naming the reason"
+
+    # One log line per reason (the burst's hundreds of losses are not hundreds of lines).
+    for name, _, log in ros_procs.procs:
+        if "filter" not in name:
+            continue
+        warn = [ln for ln in log.read_text(errors="replace").splitlines() if "[WARN]" in ln]
+        for reason in ("queue_overflow", "unknown_marker", "nan_pose", "stale_stamp", "duplicate_stamp",
+                       "future_stamp", "no_stamp"):
+            n = sum(f" {reason}" in ln for ln in warn)
+            assert 1 <= n <= 2, (name, reason, n, warn)
+        assert len(warn) <= 16, warn
+        assert "Traceback" not in log.read_text(errors="replace")
