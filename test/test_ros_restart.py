@@ -1,0 +1,96 @@
+"""A filter process killed mid-replay (SIGKILL: no goodbye on DDS) and started again under the
+same name: the merger goes on with the other chain, reports the missing one as ERROR, and takes
+the restarted one back (after its own calibration) with nothing else restarted."""
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+
+from conftest_ros import requires_rclpy
+from ros_helpers import graph_for_test
+
+pytestmark = requires_rclpy
+
+
+def test_sigkilled_filter_restarted_under_its_name_rejoins_without_restarting_anything_else(
+        ros_procs, ros_probe, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from sensor_msgs.msg import JointState
+
+    from kinect_ukf_ros.cli.launch_cmd import node_command
+    from kinect_ukf_ros.core.chains import get_chain
+    from kinect_ukf_ros.ros import graph
+    from kinect_ukf_ros.ros import conversions as conv
+    from kinect_ukf_ros.ros.bench import make_bench_recording
+
+    rec = tmp_path / "pingpong.csv"
+    make_bench_recording(rec, 20.4)  # two forward-backward passes of the shipped recording: loops smoothly
+    lower_dofs = list(get_chain("lower").dof_names)
+    both = lower_dofs + list(get_chain("upper").dof_names)
+    joint_states = ros_probe.subscribe(JointState, graph.JOINT_STATES_TOPIC)
+    diagnostics = ros_probe.subscribe(DiagnosticArray, graph.DIAGNOSTICS_TOPIC, 50)
+    specs = graph_for_test(exercise="US", replay_file=rec, loop=True,
+                           extra={graph.MERGER_NAME: {"chain_timeout_s": 0.5},
+                                  graph.DRIVER_NAME: {"max_frames": 3000}})
+    ros_procs.start_graph(specs)
+    ros_probe.release_when_matched()
+    assert ros_probe.spin_until(lambda: len(joint_states) >= 60, timeout_s=30), "graph did not start"
+    assert all(list(m.name) == both for m in joint_states)
+
+    procs = {name: p for name, p, _ in ros_procs.procs}
+    upper = procs[graph.UPPER_FILTER_NAME]
+    upper.send_signal(signal.SIGKILL)
+    assert upper.wait(timeout=10) == -signal.SIGKILL
+    n_before = len(joint_states)
+
+    def upper_status(arr):
+        return next((s for s in arr.status if s.name.endswith("upper chain")), None)
+
+    def upper_error():
+        return any((s := upper_status(a)) is not None and s.level == DiagnosticStatus.ERROR
+                   for a in diagnostics[-3:])
+
+    def lower_only():
+        return [m for m in joint_states[n_before:] if list(m.name) == lower_dofs]
+
+    assert ros_probe.spin_until(lambda: len(lower_only()) >= 30 and upper_error(), timeout_s=10), \
+        f"{len(lower_only())} lower-only frames, upper ERROR: {upper_error()}"
+    err = next(upper_status(a) for a in reversed(diagnostics) if upper_status(a).level == DiagnosticStatus.ERROR)
+    assert "upper" in err.message and "other chain only" in err.message
+    lower_status = next(s for s in diagnostics[-1].status if s.name.endswith("lower chain"))
+    assert lower_status.level != DiagnosticStatus.ERROR
+
+    # The same node (name, parameters) started again; nothing else is touched.
+    spec = next(s for s in specs if s.name == graph.UPPER_FILTER_NAME)
+    restart_ns = time.time_ns()
+    ros_procs.start(graph.UPPER_FILTER_NAME + "_restarted", node_command(spec))
+    n_restart = len(joint_states)
+
+    def resumed():
+        return [m for m in joint_states[n_restart:] if list(m.name) == both]
+
+    assert ros_probe.spin_until(lambda: len(resumed()) >= 30, timeout_s=30), "the restarted chain did not rejoin"
+    first_back = conv.ns_from_time_msg(resumed()[0].header.stamp)
+    # It came back with input captured after its restart, once its 1 s calibration window had filled.
+    assert first_back > restart_ns + 1_000_000_000, (first_back - restart_ns) * 1e-9
+    print(f"restarted filter: first whole frame {(first_back - restart_ns) * 1e-9:.2f} s after the restart")
+    assert all(p.poll() is None for n, p in procs.items() if n != graph.UPPER_FILTER_NAME), \
+        {n: p.poll() for n, p in procs.items()}
+
+    def upper_ok():
+        return any((s := upper_status(a)) is not None and s.level == DiagnosticStatus.OK for a in diagnostics[-2:])
+
+    assert ros_probe.spin_until(upper_ok, timeout_s=5), [upper_status(a).message for a in diagnostics[-3:]]
+    # After rejoining, frames are whole again (a frame or two may still be partial while it catches up).
+    tail = joint_states[-20:]
+    assert all(list(m.name) == both for m in tail)
+
+    stamps = [conv.ns_from_time_msg(m.header.stamp) for m in joint_states]
+    assert stamps == sorted(set(stamps)), "every frame once, in stamp order, across the kill and the restart"
+    assert all(np.isfinite(m.position).all() and np.isfinite(m.velocity).all() for m in joint_states)
+    # The restarted filter's calibration results (if the merger had already matched it when they were
+    # sent) came after the lower chain's frames had gone out alone: counted as late, never merged.
+    d = {kv.key: kv.value for kv in upper_status(diagnostics[-1]).values}
+    assert int(d["merger_dropped_late"]) <= 31 and int(d["merger_dropped_non_finite"]) == 0
