@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -142,10 +143,19 @@ def run_soak(hours: float = 1.0, rate: float = 10.0, exercise: str = "US", domai
             extra={graph.DRIVER_NAME: {"max_frames": n_frames, "wait_timeout_s": 60.0, "end_grace_s": 2.0,
                                        "settle_s": 0.5}},
             wait_for_topics=(READY_TOPIC,))
-        log_path = Path(tmp) / "nodes.log"
-        log = None if verbose else open(log_path, "wb")
-        procs = start_nodes(specs, env=env, stdout=log, stderr=log)
         names = [s.name for s in specs]
+        logs = {n: Path(tmp) / f"{n}.log" for n in names}
+        procs = []
+        try:
+            for spec in specs:
+                if verbose:
+                    procs += start_nodes([spec], env=env)
+                else:
+                    with open(logs[spec.name], "wb") as f:
+                        procs += start_nodes([spec], env=env, stdout=f, stderr=subprocess.STDOUT)
+        except BaseException:
+            stop_nodes(procs)
+            raise
         rss: dict[str, list[tuple[float, int]]] = {n: [] for n in names}
         t_play = None
         drained = False
@@ -200,9 +210,8 @@ def run_soak(hours: float = 1.0, rate: float = 10.0, exercise: str = "US", domai
             alive = {n: (p.poll() is None) for n, p in zip(names, procs)}
         finally:
             stop_nodes(procs)
-            if log is not None:
-                log.close()
-            node_log = log_path.read_text(errors="replace") if log_path.exists() else ""
+            node_logs = {n: (p.read_text(errors="replace") if p.exists() else "") for n, p in logs.items()}
+            node_log = "\n".join(node_logs.values())
             executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
@@ -215,7 +224,8 @@ def run_soak(hours: float = 1.0, rate: float = 10.0, exercise: str = "US", domai
                   alive_at_end=alive, exit_codes=codes,
                   warning_lines=sum(1 for ln in node_log.splitlines() if "[WARN]" in ln),
                   error_lines=sum(1 for ln in node_log.splitlines() if "[ERROR]" in ln),
-                  diagnostics_levels={k: sorted(v) for k, v in levels.items()})
+                  diagnostics_levels={k: sorted(v) for k, v in levels.items()},
+                  failed_node_logs={n: node_logs[n][-3000:] for n, c in codes.items() if c not in (0, None)})
     result["ok"] = bool(result["accounted"] and result["non_finite_outputs"] == 0 and drained
                         and all(alive.get(n, False) for n in names[1:]))
     return result
@@ -347,6 +357,8 @@ def format_soak(r: dict, max_growth_mb: float = 20.0) -> str:
                      f"{v['rss_max_mb']:8.1f}{flag}")
     lines.append(f"nodes alive at the end: {r['alive_at_end']}; exit codes {r['exit_codes']}; node log: "
                  f"{r['warning_lines']} WARN, {r['error_lines']} ERROR lines")
+    for n, text in r.get("failed_node_logs", {}).items():
+        lines.append(f"--- {n} (exit code {r['exit_codes'][n]}), end of its log ---\n{text}")
     return "\n".join(lines)
 
 
