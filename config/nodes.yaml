@@ -16,6 +16,8 @@ kinect_driver:
     end_grace_s: 1.0          # replay: stay up this long after the last frame, then exit 0
     sensor_timeout_s: 5.0     # kinect: first body frame must arrive within this
     poll_period_s: 0.005      # kinect: body stream polling period
+    max_frames: 0             # replay: stop after this many frames (0: no limit; with loop: a long soak)
+    diagnostics_period_s: 1.0 # kinect/driver_status: frames published, frames late
 
 lower_body_filter:
   ros__parameters:
@@ -26,6 +28,8 @@ lower_body_filter:
     marker_convention: kinect_v2   # or azure_k4abt for the Azure Kinect ROS driver's markers
     frame_id: depth_camera_link
     status_period_s: 1.0
+    max_future_stamp_s: 10.0  # a frame stamped further ahead of this node's clock is dropped (0: no check)
+    drop_log_period_s: 10.0   # repeated drops of one reason: one log line per this period
 
 upper_body_filter:
   ros__parameters:
@@ -36,6 +40,8 @@ upper_body_filter:
     marker_convention: kinect_v2
     frame_id: depth_camera_link
     status_period_s: 1.0
+    max_future_stamp_s: 10.0  # a frame stamped further ahead of this node's clock is dropped (0: no check)
+    drop_log_period_s: 10.0   # repeated drops of one reason: one log line per this period
 
 kinect_ukf_merger:
   ros__parameters:
@@ -43,3 +49,5 @@ kinect_ukf_merger:
     startup_timeout_s: 5.0    # the same for a chain not heard from yet
     diagnostics_period_s: 1.0
     frame_id: depth_camera_link
+    max_pending_frames: 1000  # frames waiting for the other chain, at most (then sent with one chain)
+    drop_log_period_s: 10.0

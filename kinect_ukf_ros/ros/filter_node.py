@@ -19,6 +19,17 @@ Parameters (defaults in config/nodes.yaml)
 A SetParameters call changing ``exercise`` (or a value of the running profile) is checked
 first (unknown exercise / malformed profile: refused with the reason, nothing changes) and
 takes effect from the next frame, keeping the filter state (ChainFilter.set_profile).
+
+Drops (each counted in the status by reason, each reason logged once and then at most every
+``drop_log_period_s``): whole frames ``frames_dropped_<reason>``: ``stale_stamp`` (before the
+last frame's), ``duplicate_stamp``, ``future_stamp`` (more than ``max_future_stamp_s`` ahead
+of this node's clock), ``no_stamp`` (an empty MarkerArray), ``queue_overflow`` (lost before
+this node took them: gaps in the DDS sequence numbers); single markers
+``markers_dropped_<reason>``: ``unknown_marker``, ``nan_pose``. Every frame taken in is
+accounted for: ``frames_in = results_out + frames_dropped_{stale,duplicate,future,no}_stamp +
+frames_before_person + frames_dropped_filter + frames_discarded_reset + frames_pending``.
+The status also carries the chain's robustness counters (gated_total, swaps_total,
+divergences, clipped_total; core.chain_filter).
 """
 from __future__ import annotations
 

@@ -15,6 +15,13 @@ core.pipeline.assemble does. A frame one chain has not delivered within
 ``chain_timeout_s`` is published with the other chain's part only (merge_step(x, None)),
 and while one chain is silent and the other is not, diagnostics report it as ERROR.
 Nothing non-finite is published: such a frame is skipped and counted.
+Per chain, /diagnostics also carries the chain's robustness counters (gated, swaps,
+divergences, clipped), the filter's drops by reason (``filter_frames_dropped_*``,
+``filter_markers_dropped_*``) and the merger's own (``merger_dropped_queue_overflow``: state
+messages lost on the way, from DDS sequence gaps; ``merger_dropped_late``: results whose frame
+had gone out without them; ``merger_dropped_non_finite``); a chain whose drops grew since the
+last report is WARN, naming the reasons. ``max_pending_frames`` bounds the frames waiting for
+their other chain. The driver's status (kinect/driver_status) is carried as ``<merger>: driver``.
 """
 from __future__ import annotations
 
