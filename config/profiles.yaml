@@ -39,6 +39,11 @@
 #                            bound under the constant-velocity model and drag the chain off (measured:
 #                            upper chain drifting to 6-43 mm error on a static noise-free posture within
 #                            20 s). 1 rad is far weaker than the joint observations of any observable angle.
+#                            The root's heading has no prior (a person may face any way).
+#   pelvis_tilt_prior_sd_rad the same prior, tighter, on pelvis flexion and abduction: the hips lie almost
+#                            on the pelvis's flexion axis, so the lower chain's joints barely see its tilt,
+#                            and hip flexion absorbed it (simulated chair stand: pelvis -47 deg for a true
+#                            -7, hip flexion 36 deg for a true 81, the leg positions right all along).
 #
 # A site can add a profile here (a new top-level key under `profiles`) without code changes.
 profiles:
@@ -50,9 +55,10 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    pelvis_tilt_prior_sd_rad: 0.15
     gate_chi2: 16.27
     gate_max_frames: 5
-    divergence_frames: 15
+    divergence_frames: 10
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-4
@@ -89,9 +95,10 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    pelvis_tilt_prior_sd_rad: 0.15
     gate_chi2: 16.27
     gate_max_frames: 5
-    divergence_frames: 15
+    divergence_frames: 10
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-3
@@ -128,9 +135,10 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    pelvis_tilt_prior_sd_rad: 0.15
     gate_chi2: 16.27
     gate_max_frames: 5
-    divergence_frames: 15
+    divergence_frames: 10
     lower:
       root_position: 1.0e-6
       root_velocity: 1.0e-2
@@ -167,9 +175,10 @@ profiles:
     calibration_frames: 30
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
+    pelvis_tilt_prior_sd_rad: 0.15
     gate_chi2: 16.27
     gate_max_frames: 5
-    divergence_frames: 15
+    divergence_frames: 10
     lower:
       root_position: 1.0e-8
       root_velocity: 1.0e-6

@@ -29,8 +29,9 @@ and catch non-anatomical postures):
 
 * Innovation gating: each usable joint's 3-D innovation is tested against its block of
   the predicted innovation covariance S; a squared Mahalanobis distance above the
-  profile's ``gate_chi2`` (16.27: chi-square, 3 dof, p = 0.999) leaves that joint out
-  of the frame's update. Gated joints are flagged (``gated_mask``) and counted. No gate
+  profile's ``gate_chi2`` (16.27: chi-square, 3 dof, p = 0.999), times the joint's recent
+  typical distance over its expected 3 when that is larger (a running mean over ~0.5 s of
+  its accepted distances), leaves that joint out of the frame's update. Gated joints are flagged (``gated_mask``) and counted. No gate
   during the first ``calibration_frames`` updates after a (re)initialisation, while the
   state settles from the generic posture; and a joint refused ``gate_max_frames`` frames
   in a row passes again (outliers, jumps and occlusion glitches last a few frames; a
@@ -235,8 +236,16 @@ class ChainFilter:
         self._Q1 = np.diag(self._q)
         self._r_tracked = self.profile.observation_variance_m2
         self._r_inferred = self.profile.observation_variance_m2 * self.profile.inferred_variance_scale
-        self._prior_mean = np.zeros(len(self.chain.dof_names))
-        self._prior_var = np.full(len(self.chain.dof_names), self.profile.angle_prior_sd_rad ** 2)
+        # The neutral-posture prior: every angle but the root's heading (free: a person may
+        # face any way), the pelvis tilt tighter (the hips lie almost on its axis, so the
+        # joints barely see it, and hip flexion would absorb it).
+        names = self.chain.dof_names
+        prior = [i for i, d in enumerate(names) if d != f"{self.chain.blocks[0].name}_rotation"]
+        sd = np.array([self.profile.pelvis_tilt_prior_sd_rad if names[i] in ("pelvis_flexion", "pelvis_abduction")
+                       else self.profile.angle_prior_sd_rad for i in prior])
+        self._prior_idx = self.chain.angle_idx[prior]
+        self._prior_mean = np.zeros(len(prior))
+        self._prior_var = sd ** 2
 
     def _start(self) -> list[StepResult]:
         buf = self._buffer
@@ -256,6 +265,7 @@ class ChainFilter:
     def _new_ukf(self, x0: np.ndarray) -> None:
         self._updates_since_init = 0
         self._gate_run = np.zeros(self.chain.n_obs, dtype=int)
+        self._d2_level = np.full(self.chain.n_obs, 3.0)  # running mean of accepted distances (3 = chi-square mean)
         P0 = np.diag(100.0 * self._q)
         repairs = self.ukf.repairs if self.ukf is not None else 0
         self.ukf = BatchedUKF(x0, P0) if self.engine == "fast" else FilterpyUKF(x0, P0)
@@ -356,7 +366,7 @@ class ChainFilter:
         z = np.concatenate([obs_pos[mask].ravel(), self._prior_mean])
         R = np.diag(np.concatenate([np.repeat(r, 3), self._prior_var]))
         x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
-        directions, ai = self._directions, chain.angle_idx
+        directions, ai = self._directions, self._prior_idx
         fast = self.engine == "fast"
 
         def make_hx(joints: np.ndarray):
@@ -381,12 +391,19 @@ class ChainFilter:
 
                 d2 = mahalanobis2(z)
                 z, d2, swapped = self._unswap(z, d2, mask, mahalanobis2)
-                gated = ~(d2 <= self.profile.gate_chi2)  # NaN counts as gated
+                # The gate is relative to each joint's recent typical distance: where the
+                # profile under-predicts real motion (arms swinging under a tight upper-body
+                # table), every frame is "far" and only a jump beyond that is an outlier.
+                level = self._d2_level[mask]
+                gated = ~(d2 <= self.profile.gate_chi2 * np.maximum(1.0, level / 3.0))  # NaN: gated
                 # A joint refused for gate_max_frames frames in a row is moving in a way the
                 # profile did not expect, not jumping: let it through (finite values only).
                 run = self._gate_run[mask]
                 gated &= ~((run >= self.profile.gate_max_frames) & np.isfinite(d2))
                 self._gate_run[mask] = np.where(gated, run + 1, 0)
+                ok = ~gated & np.isfinite(d2)
+                level[ok] += (np.minimum(d2[ok], 1e6) - level[ok]) / 15.0  # ~0.5 s memory
+                self._d2_level[mask] = level
             gated_mask, n_gated = 0, int(gated.sum())
             self._swapped = swapped
             if n_gated:

@@ -41,8 +41,34 @@ def _matrix_from_cos_sin(ca, sa, cb, sb, cc, sc) -> np.ndarray:
     return r
 
 
-def block_rotations(chain: Chain, x: np.ndarray) -> np.ndarray:
-    """Each block's rotation relative to its parent frame.
+def _frames(chain: Chain, x2: np.ndarray) -> np.ndarray:
+    """Block frames for states ``x2`` (S, n), blocks first: shape (B, S, 3, 3).
+
+    The fast path's layout: each block's S matrices are contiguous, so composing a
+    frame with its parent is one in-place batched product per block.
+    """
+    xt = x2.T
+    ang = xt[chain.block_axis_index.T] * chain.block_axis_sign.T[:, :, None]  # (3, B, S): X, Z, Y angles
+    (ca, cb, cc), (sa, sb, sc) = np.cos(ang), np.sin(ang)
+    r = np.empty(ang.shape[1:] + (3, 3))
+    cbcc, sbcc, sbsc = cb * cc, sb * cc, sb * sc
+    r[..., 0, 0] = cbcc
+    r[..., 0, 1] = -sb
+    r[..., 0, 2] = cb * sc
+    r[..., 1, 0] = ca * sbcc + sa * sc
+    r[..., 1, 1] = ca * cb
+    r[..., 1, 2] = ca * sbsc - sa * cc
+    r[..., 2, 0] = sa * sbcc - ca * sc
+    r[..., 2, 1] = sa * cb
+    r[..., 2, 2] = sa * sbsc + ca * cc
+    for b, parent in enumerate(chain.block_parent):
+        if parent >= 0:  # parents come before children: R_block = R_parent @ R
+            np.matmul(r[parent], r[b], out=r[b])
+    return r
+
+
+def block_frames(chain: Chain, x: np.ndarray) -> np.ndarray:
+    """Each block's frame in camera space, composed down the chain.
 
     Parameters
     ----------
@@ -52,22 +78,9 @@ def block_rotations(chain: Chain, x: np.ndarray) -> np.ndarray:
     -------
     ndarray, shape (..., n_blocks, 3, 3)
     """
-    ang = x[..., chain.block_axis_index] * chain.block_axis_sign  # (..., B, 3); absent axes -> 0
-    c, s = np.cos(ang), np.sin(ang)
-    return _matrix_from_cos_sin(c[..., 0], s[..., 0], c[..., 1], s[..., 1], c[..., 2], s[..., 2])
-
-
-def block_frames(chain: Chain, x: np.ndarray) -> np.ndarray:
-    """Each block's frame in camera space, composed down the chain.
-
-    Returns
-    -------
-    ndarray, shape (..., n_blocks, 3, 3)
-    """
-    frames = block_rotations(chain, x)
-    for level in chain.block_levels[1:]:  # one tree level at a time: R_block = R_parent @ R
-        frames[..., level, :, :] = frames[..., chain.block_parent[level], :, :] @ frames[..., level, :, :]
-    return frames
+    x = np.asarray(x, dtype=float)
+    f = _frames(chain, x.reshape(-1, chain.n))
+    return np.moveaxis(f, 0, 1).reshape(x.shape[:-1] + f.shape[:1] + (3, 3))
 
 
 def forward_kinematics(chain: Chain, x: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -85,9 +98,12 @@ def forward_kinematics(chain: Chain, x: np.ndarray, directions: np.ndarray) -> n
     Returns
     -------
     ndarray, shape (..., n_obs, 3)
-        Positions (m) in ``chain.joint_names`` order, root first.
+        Positions (m) in ``chain.joint_names`` order, root first. One state or many give
+        the same bits for the same state (the reference path relies on it).
     """
     x = np.asarray(x, dtype=float)
-    frames = block_frames(chain, x)[..., chain.link_block, :, :]  # (..., L, 3, 3)
-    vec = (frames @ directions[:, :, None])[..., 0] * x[..., chain.length_idx, None]  # (..., L, 3)
-    return x[..., None, 0:3] + chain.path @ vec
+    x2 = x.reshape(-1, chain.n)
+    frames = _frames(chain, x2)[chain.link_block]  # (L, S, 3, 3)
+    vec = np.einsum("lsij,lj->lsi", frames, directions) * x2.T[chain.length_idx][:, :, None]
+    pos = np.tensordot(chain.path, vec, axes=(1, 0)).transpose(1, 0, 2) + x2[:, None, 0:3]  # (S, O, 3)
+    return pos.reshape(x.shape[:-1] + (chain.n_obs, 3))

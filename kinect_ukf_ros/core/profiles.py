@@ -36,7 +36,7 @@ CHAIN_GROUPS = {
 VELOCITY_UNITS = ("per_frame", "per_second")
 
 SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad",
-               "gate_chi2")
+               "pelvis_tilt_prior_sd_rad", "gate_chi2")
 
 
 def chain_keys(chain_name: str) -> tuple[str, ...]:
@@ -111,6 +111,8 @@ class Profile:
         A body unseen this long re-initialises on its return.
     angle_prior_sd_rad : float
         SD of the weak neutral-posture pseudo-observation on every angle (see chain_filter).
+    pelvis_tilt_prior_sd_rad : float
+        The same prior's SD for pelvis flexion and abduction (nearly unobservable).
     gate_chi2 : float
         Innovation gate per joint (squared Mahalanobis distance, 3 dof).
     divergence_frames : int
@@ -130,6 +132,7 @@ class Profile:
     calibration_frames: int
     reinit_after_s: float
     angle_prior_sd_rad: float
+    pelvis_tilt_prior_sd_rad: float
     gate_chi2: float
     divergence_frames: int
     gate_max_frames: int
@@ -160,6 +163,7 @@ class Profile:
             "calibration_frames": self.calibration_frames,
             "reinit_after_s": self.reinit_after_s,
             "angle_prior_sd_rad": self.angle_prior_sd_rad,
+            "pelvis_tilt_prior_sd_rad": self.pelvis_tilt_prior_sd_rad,
             "gate_chi2": self.gate_chi2,
             "divergence_frames": self.divergence_frames,
             "gate_max_frames": self.gate_max_frames,
@@ -195,7 +199,7 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
     if units not in VELOCITY_UNITS:
         raise ProfileError(f"profile {name!r}: velocity_units must be one of {VELOCITY_UNITS}, got {units!r}")
     ints = {}
-    for key, default in (("calibration_frames", 30), ("divergence_frames", 15), ("gate_max_frames", 5)):
+    for key, default in (("calibration_frames", 30), ("divergence_frames", 10), ("gate_max_frames", 5)):
         v = d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 1:
             raise ProfileError(f"profile {name!r}: {key} must be a positive integer, got {v!r}")
