@@ -41,7 +41,8 @@ and catch non-anatomical postures):
 * Divergence: ``divergence_frames`` consecutive frames in which half or more of the
   usable joints were gated, or the NIS exceeded 10x its degrees of freedom, re-initialise
   the chain at the current observation: generic posture at the observed root, lengths
-  kept, P0 (``divergences``, ``diverged``).
+  kept, P0 (``divergences``, ``diverged``). Not counted while the state settles after a
+  (re)initialisation, when large innovations are expected.
 * Anatomical limits (config/limits.yaml): after every step the posterior mean's angles
   are clipped into their range of motion, and an angular velocity pointing further out
   of a clipped bound is zeroed (the covariance is left as it is). So no output frame
@@ -333,7 +334,8 @@ class ChainFilter:
         if n_obs:
             self._last_seen = time_s
             nis, n_obs, gated_mask, n_gated = self._update(obs_pos, obs_state, mask)
-            bad = n_gated * 2 >= n_obs + n_gated or nis > 10.0 * 3 * max(n_obs, 1)
+            settled = self._updates_since_init > self.calibration_frames
+            bad = settled and (n_gated * 2 >= n_obs + n_gated or nis > 10.0 * 3 * max(n_obs, 1))
             self.counters.bad_run = self.counters.bad_run + 1 if bad else 0
             if self.counters.bad_run >= self.profile.divergence_frames and self._usable_root(positions_m, states):
                 self._reinit(time_s, positions_m, states, generic=True)
