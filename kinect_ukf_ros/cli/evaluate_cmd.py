@@ -49,19 +49,23 @@ def register(subparsers) -> None:
     p.add_argument("--ukf-velocity-scale", nargs="+", type=float, default=[], metavar="K",
                    help="also run the UKF with every (angular) velocity variance of the paper's profile "
                         "multiplied by K (methods ukf_velx<K>; a suggestion, not the default)")
+    p.add_argument("--ablation", action="store_true",
+                   help="also run the UKF without its innovation gate (ukf_nogate) and without its anatomical "
+                        "limits (ukf_nolimits), and check the robustness figures")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--plot", metavar="FILE", help="write a bar-chart summary (PNG/PDF/SVG)")
     p.set_defaults(func=run)
 
 
-def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=None, velocity_scales=()) -> dict:
+def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=None, velocity_scales=(),
+             ablation=False) -> dict:
     """``{exercise: {method: averaged metrics}}`` over ``seeds``."""
-    from ..evaluation.compare import METHODS, average, evaluate_simulation
+    from ..evaluation.compare import ABLATIONS, METHODS, average, evaluate_simulation
     from ..evaluation.corruption import CorruptionConfig
     from ..evaluation.simulate import simulate
 
     cfg = CorruptionConfig.faults() if faults else CorruptionConfig.default()
-    methods = METHODS + (("ukf_filterpy",) if filterpy else ())
+    methods = METHODS + (("ukf_filterpy",) if filterpy else ()) + (ABLATIONS if ablation else ())
     out = {}
     for ex in exercises:
         runs = []
@@ -74,7 +78,7 @@ def evaluate(exercises, seeds, seconds, faults=False, filterpy=False, progress=N
     return out
 
 
-def checks(results: dict) -> list[tuple[str, bool, str]]:
+def checks(results: dict, faults: bool = False) -> list[tuple[str, bool, str]]:
     """The issue's acceptance statements, each with pass/fail and the numbers."""
     rows = []
     for ex, r in results.items():
@@ -90,10 +94,23 @@ def checks(results: dict) -> list[tuple[str, bool, str]]:
         rows.append((f"{ex}: ukf hip flexion RMSE <= 5 deg", u["hip_rmse_deg"] <= 5.0, f"{u['hip_rmse_deg']:.1f} deg"))
         rows.append((f"{ex}: ukf lag <= one_euro lag", u["lag_ms"] <= r["one_euro"]["lag_ms"],
                      f"{u['lag_ms']:.1f} vs {r['one_euro']['lag_ms']:.1f} ms"))
+        rows.append((f"{ex}: no ukf frame outside the anatomical ranges", u["out_of_range_frames"] == 0,
+                     f"{u['out_of_range_frames']:g} frames"))
+        if faults:
+            if "ukf_nogate" in r:
+                g, n = u["p99_mm"], r["ukf_nogate"]["p99_mm"]
+                rows.append((f"{ex}: gating cuts p99 error by >= 50%", g <= 0.5 * n,
+                             f"{g:.1f} vs {n:.1f} mm ungated ({100 * (1 - g / n):.0f}% lower)"))
+        else:
+            rows.append((f"{ex}: gate rejects <= 1% of joint observations", u["gated_fraction"] <= 0.01,
+                         f"{100 * u['gated_fraction']:.2f} %"))
+            if "ukf_nolimits" in r:
+                a, b = u["rmse_mm"], r["ukf_nolimits"]["rmse_mm"]
+                rows.append((f"{ex}: limits cost <= 5% RMSE", a <= 1.05 * b, f"{a:.1f} vs {b:.1f} mm without"))
     return rows
 
 
-def format_table(results: dict) -> str:
+def format_table(results: dict, faults: bool = False) -> str:
     lines = []
     head = f"{'method':<15}" + " ".join(h.rjust(len(f.format(0.0))) for _, h, f in TABLE)
     for ex, r in results.items():
@@ -109,7 +126,7 @@ def format_table(results: dict) -> str:
                  "positions vs the same on the truth. hip geo: sagittal hip angle by vector geometry for all.")
     lines.append("")
     lines.append("checks (method ukf = the paper's profile):")
-    for name, ok, numbers in checks(results):
+    for name, ok, numbers in checks(results, faults):
         lines.append(f"  {'PASS' if ok else 'FAIL'}  {name}: {numbers}")
     return "\n".join(lines)
 
@@ -163,7 +180,7 @@ def run(args) -> int:
             print(f"  {ex} seed {seed} done", file=sys.stderr)
 
     results = evaluate(args.exercise, args.seeds, args.seconds, args.faults, args.filterpy, progress,
-                       args.ukf_velocity_scale)
+                       args.ukf_velocity_scale, ablation=args.ablation)
     if args.json:
         print(json.dumps(_finite_or_null(results)))
     else:
@@ -175,7 +192,7 @@ def run(args) -> int:
         print(f"exercises {' '.join(args.exercise)}; seeds {' '.join(map(str, args.seeds))}; "
               f"{args.seconds:g} s each; {'heavy faults' if args.faults else 'default Kinect corruption'}; "
               "metrics skip the first 30 frames (1 s calibration) for every method; means over seeds")
-        print(format_table(results))
+        print(format_table(results, faults=args.faults))
     if args.plot:
         plot(results, args.plot)
     return 0

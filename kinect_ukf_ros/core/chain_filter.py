@@ -494,13 +494,14 @@ class ChainFilter:
 
 
 def filter_chain(chain: str, profile, times_s: np.ndarray, positions_m: np.ndarray, states: np.ndarray,
-                 engine: str = "fast", calibration_frames: int | None = None, progress=None) -> list[StepResult]:
+                 engine: str = "fast", calibration_frames: int | None = None, progress=None,
+                 gating: bool = True, limits: bool | dict = True) -> list[StepResult]:
     """Run one chain over a whole recording (N frames of the followed body).
 
     ``progress``, if given, is called with the number of frames consumed so far
     (about every 100 frames and at the end).
     """
-    f = ChainFilter(chain, profile, calibration_frames=calibration_frames, engine=engine)
+    f = ChainFilter(chain, profile, calibration_frames=calibration_frames, engine=engine, gating=gating, limits=limits)
     out: list[StepResult] = []
     n = len(times_s)
     for i in range(n):

@@ -43,7 +43,7 @@ class RecordingResult:
         return self.table[:, self.columns.index(name)]
 
 
-def _worker(chain: str, profile: dict, times, positions, states, engine: str, out_q) -> None:
+def _worker(chain: str, profile: dict, times, positions, states, engine: str, out_q, options: dict) -> None:
     """Spawned process: filter one chain and send progress and the results back."""
     try:
         last = [0]
@@ -52,7 +52,7 @@ def _worker(chain: str, profile: dict, times, positions, states, engine: str, ou
             out_q.put(("progress", chain, n - last[0]))
             last[0] = n
 
-        results = filter_chain(chain, profile, times, positions, states, engine=engine, progress=progress)
+        results = filter_chain(chain, profile, times, positions, states, engine=engine, progress=progress, **options)
         out_q.put(("done", chain, results))
     except BaseException:  # report any failure to the parent instead of dying silently
         out_q.put(("error", chain, traceback.format_exc()))
@@ -60,7 +60,8 @@ def _worker(chain: str, profile: dict, times, positions, states, engine: str, ou
 
 def filter_recording(times_s: np.ndarray, positions_m: np.ndarray, states: np.ndarray,
                      exercise: str | dict | Profile, parallel: bool = True,
-                     progress: Callable[[int], None] | None = None, engine: str = "fast") -> RecordingResult:
+                     progress: Callable[[int], None] | None = None, engine: str = "fast",
+                     gating: bool = True, limits: bool = True) -> RecordingResult:
     """Filter one person's recording with both chains and merge them.
 
     Parameters
@@ -75,7 +76,11 @@ def filter_recording(times_s: np.ndarray, positions_m: np.ndarray, states: np.nd
         Run the two chains in two processes (spawn start method).
     progress : callable, optional
         Called with the number of chain-frames just completed (the total is 2 N).
+    engine, gating, limits
+        As :class:`~kinect_ukf_ros.core.chain_filter.ChainFilter` (for comparisons; the
+        defaults are what the nodes run).
     """
+    options = {"gating": gating, "limits": limits}
     profile = get_profile(exercise)
     times_s = np.asarray(times_s, dtype=float)
     positions_m = np.asarray(positions_m, dtype=float)
@@ -85,7 +90,7 @@ def filter_recording(times_s: np.ndarray, positions_m: np.ndarray, states: np.nd
         ctx = mp.get_context("spawn")
         out_q = ctx.Queue()
         procs = [ctx.Process(target=_worker, args=(c, profile.to_dict() | {"name": profile.name}, times_s,
-                                                   positions_m, states, engine, out_q), daemon=True)
+                                                   positions_m, states, engine, out_q, options), daemon=True)
                  for c in CHAIN_NAMES]
         for p in procs:
             p.start()
@@ -112,7 +117,7 @@ def filter_recording(times_s: np.ndarray, positions_m: np.ndarray, states: np.nd
     else:
         for c in CHAIN_NAMES:
             results[c] = filter_chain(c, profile, times_s, positions_m, states, engine=engine, progress=(
-                None if progress is None else _delta(progress)))
+                None if progress is None else _delta(progress)), **options)
     return assemble(results["lower"], results["upper"], profile.name)
 
 

@@ -19,6 +19,8 @@ from . import baselines, metrics
 from .simulate import Simulation
 
 METHODS = ("raw", "holt", "one_euro", "one_euro_tuned", "butterworth", "ukf")
+#: The UKF with one of this project's robustness additions switched off (``--ablation``).
+ABLATIONS = ("ukf_nogate", "ukf_nolimits")
 
 
 def _baseline(name: str):
@@ -32,7 +34,7 @@ def _baseline(name: str):
 
 
 def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast",
-            profile=None) -> tuple[np.ndarray, dict]:
+            profile=None, gating: bool = True, limits: bool = True) -> tuple[np.ndarray, dict]:
     """Filter the delivered frames with the project's UKF.
 
     ``profile`` (name, dict or Profile) defaults to the paper's profile of the
@@ -49,7 +51,7 @@ def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast",
 
     obs = sim.observed
     result = filter_recording(obs.times_s, obs.positions_m, obs.states, profile or sim.exercise,
-                              parallel=parallel, engine=engine)
+                              parallel=parallel, engine=engine, gating=gating, limits=limits)
     cols = {c: i for i, c in enumerate(result.columns)}
     table = result.table
     m = len(obs.times_s)
@@ -64,7 +66,31 @@ def run_ukf(sim: Simulation, parallel: bool = False, engine: str = "fast",
             i = cols[f"{name}_x"]
             pos[:, j] = table[:, i:i + 3]
     angles = {name: table[:, cols[name]] for name in sim.truth.angles_rad if name in cols}
+    run_ukf.last_stats = robustness_stats(result)
     return pos, angles
+
+
+def robustness_stats(result) -> dict:
+    """Gate and limit figures of one filtered recording: ``gated_fraction`` (joint
+    observations the gate left out, over those offered to it), ``out_of_range_frames``
+    (frames with any DOF outside config/limits.yaml)."""
+    from ..core.chains import CHAINS
+    from ..core.limits import chain_bounds, load_limits
+
+    cols = {c: i for i, c in enumerate(result.columns)}
+    table = result.table
+    gated = offered = 0
+    outside = np.zeros(len(table), bool)
+    limits = load_limits()
+    for chain in ("lower", "upper"):
+        masks = np.nan_to_num(table[:, cols[f"gated_{chain}"]]).astype(np.int64)
+        n_gated = np.array([bin(int(m)).count("1") for m in masks])
+        gated += int(n_gated.sum())
+        offered += int(np.nan_to_num(table[:, cols[f"observed_{chain}"]]).sum() + n_gated.sum())
+        lo, hi = chain_bounds(CHAINS[chain], limits)
+        A = table[:, [cols[d] for d in CHAINS[chain].dof_names]]
+        outside |= ((A < lo - 1e-9) | (A > hi + 1e-9)).any(axis=1)
+    return {"gated_fraction": gated / max(offered, 1), "out_of_range_frames": int(outside.sum())}
 
 
 def scaled_profile(exercise: str, velocity_variance_scale: float) -> dict:
@@ -107,9 +133,11 @@ def evaluate_simulation(sim: Simulation, methods=METHODS, parallel: bool = False
         if method.startswith("ukf"):
             profile = scaled_profile(sim.exercise, scale) if scale is not None else None
             engine = "filterpy" if method == "ukf_filterpy" else "fast"
-            est, dof = run_ukf(sim, parallel=parallel, engine=engine, profile=profile)
+            est, dof = run_ukf(sim, parallel=parallel, engine=engine, profile=profile,
+                               gating=method != "ukf_nogate", limits=method != "ukf_nolimits")
             res = metrics.summarise(obs.times_s, est, truth_m, {k: dof[k] for k in metrics.ANGLE_MEASURES},
                                     {k: truth_dof[k] for k in metrics.ANGLE_MEASURES})
+            res.update(run_ukf.last_stats)
             geom = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
         else:
             est = _baseline(method)(obs.times_s, obs.positions_m, obs.states)
