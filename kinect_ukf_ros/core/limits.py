@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 
@@ -15,21 +14,9 @@ def load_limits(path: str | os.PathLike | None = None) -> dict[str, tuple[float,
 
     Every DOF of both chains must be listed, with min < max.
     """
-    import yaml
+    from .profiles import read_config_yaml
 
-    from .profiles import config_dir
-
-    path = Path(path) if path is not None else config_dir() / "limits.yaml"
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise UserError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    table = data.get("limits_deg") if isinstance(data, dict) else None
-    if not isinstance(table, dict):
-        raise UserError(f"{path}: expected a top-level 'limits_deg:' mapping")
+    path, table = read_config_yaml(path, "limits.yaml", "limits_deg", UserError)
     out: dict[str, tuple[float, float]] = {}
     for chain in CHAINS.values():
         for dof in chain.dof_names:

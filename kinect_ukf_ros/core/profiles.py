@@ -70,21 +70,28 @@ def config_dir() -> Path:
     raise ProfileError("config/profiles.yaml not found (looked in: " + ", ".join(map(str, candidates)) + ")")
 
 
-def load_profiles(path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:
-    """Read profiles.yaml into plain dicts ``{name: profile_dict}`` (each validated)."""
+def read_config_yaml(path: str | os.PathLike | None, default_name: str, key: str, error=ProfileError) -> tuple[Path, Any]:
+    """Read a config YAML (``config_dir() / default_name`` when ``path`` is None) and
+    return ``(path, data[key])``; every problem is one ``error`` naming the file."""
     import yaml
 
-    path = Path(path) if path is not None else config_dir() / "profiles.yaml"
+    path = Path(path) if path is not None else config_dir() / default_name
     try:
         with open(path, encoding="utf-8") as f:
             data = yaml.safe_load(f)
     except OSError as exc:
-        raise ProfileError(f"{path}: cannot read: {exc.strerror}") from None
+        raise error(f"{path}: cannot read: {exc.strerror}") from None
     except yaml.YAMLError as exc:
-        raise ProfileError(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("profiles"), dict):
-        raise ProfileError(f"{path}: expected a top-level 'profiles:' mapping")
-    profiles = {str(k): v for k, v in data["profiles"].items()}
+        raise error(f"{path}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict) or not isinstance(data.get(key), dict):
+        raise error(f"{path}: expected a top-level '{key}:' mapping")
+    return path, data[key]
+
+
+def load_profiles(path: str | os.PathLike | None = None) -> dict[str, dict[str, Any]]:
+    """Read profiles.yaml into plain dicts ``{name: profile_dict}`` (each validated)."""
+    path, table = read_config_yaml(path, "profiles.yaml", "profiles")
+    profiles = {str(k): v for k, v in table.items()}
     for name, d in profiles.items():
         try:
             profile_from_dict(name, d)
