@@ -1,0 +1,114 @@
+"""``kinect-ukf score``: the Senior Fitness Test result of a recording (counts, times, confidence).
+
+Examples
+--------
+::
+
+    kinect-ukf score recording.csv --exercise 30SCS -o result.json     # raw: filters first
+    kinect-ukf score filtered.csv --exercise 2MS                        # output of kinect-ukf filter
+    kinect-ukf score --validate --seeds 50                              # simulated recordings vs truth
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..core.errors import UserError
+
+EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
+
+
+def register(subparsers) -> None:
+    """Add the ``score`` subcommand."""
+    p = subparsers.add_parser(
+        "score", help="fitness test result (stands, steps, up-and-go or one-leg time) of a recording",
+        description="Score a Senior Fitness Test recording: 30-second chair stand (stands in 30 s), "
+                    "2-minute step (right-knee steps to the target height in 2 min; left too), 8-foot "
+                    "up-and-go (rise to seated, s) or unipedal stance (time on one foot, s, at most 30), "
+                    "each with per-repetition detail and a confidence in [0, 1]. INPUT is a raw recording "
+                    "(any format `kinect-ukf filter` reads; it is filtered first with the exercise's "
+                    "profile) or a filtered CSV from `kinect-ukf filter` (recognised by its columns). "
+                    "Method and validation: docs/fitness.md.")
+    p.add_argument("input", metavar="INPUT", type=Path, nargs="?", help="recording or filtered CSV")
+    p.add_argument("--exercise", choices=EXERCISES, help="the test performed")
+    p.add_argument("-o", "--output", type=Path, metavar="FILE.json", help="write the result as JSON here")
+    p.add_argument("--filtered", action="store_true", help="INPUT is a filtered CSV (default: detected)")
+    p.add_argument("--validate", action="store_true",
+                   help="instead of INPUT: score simulated recordings of each test against their truth, "
+                        "filtered and raw, and print the table (python -m kinect_ukf_ros.fitness.validate)")
+    p.add_argument("--seeds", type=int, default=50, help="--validate: recordings per test")
+    p.add_argument("--first-seed", type=int, default=1, help="--validate: first seed")
+    p.add_argument("--faults", action="store_true", help="--validate: also the simulator's fault preset")
+    p.add_argument("--jobs", type=int, default=1, help="--validate: parallel processes")
+    p.set_defaults(func=run)
+
+
+def is_filtered_csv(path: Path) -> bool:
+    """True if the file's header row is a filtered table's (``observed_lower`` and the knee DOFs)."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            for line in f:
+                if line.strip():
+                    cols = {c.strip() for c in line.split(",")}
+                    return {"time", "observed_lower", "knee_left_flexion", "knee_right_flexion"} <= cols
+    except OSError:
+        return False
+    return False
+
+
+def score_file(path: Path, exercise: str, filtered: bool | None = None):
+    """Score one file; returns ``(Score, kind)`` with kind ``filtered`` or ``raw``."""
+    from ..fitness import score_table
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such file")
+    kind = "filtered" if (filtered or (filtered is None and is_filtered_csv(path))) else "raw"
+    if kind == "filtered":
+        from ..io import read_table_csv
+
+        columns, table = read_table_csv(path)
+        try:
+            return score_table(exercise, columns, table), kind
+        except KeyError as exc:
+            raise UserError(f"{path}: {exc.args[0]}") from None
+    from ..core.pipeline import filter_recording
+    from ..io import read_recording
+
+    rec = read_recording(path)
+    times, positions, states = rec.main_participant(lost_after_s=0.5)
+    if not len(times):
+        raise UserError(f"{path}: no frames")
+    result = filter_recording(times, positions, states, exercise)
+    if not len(result.table):
+        raise UserError(f"{path}: no frame with a usable spine base: nothing to score")
+    return score_table(exercise, result.columns, result.table), kind
+
+
+def run(args) -> int:
+    if args.validate:
+        from ..fitness.validate import validate
+
+        if args.seeds < 1:
+            raise UserError(f"--seeds {args.seeds}: need at least 1")
+        exercises = [args.exercise] if args.exercise else list(EXERCISES)
+        return validate(exercises, range(args.first_seed, args.first_seed + args.seeds), faults=args.faults,
+                        jobs=max(1, args.jobs))
+    if args.input is None:
+        raise UserError("score: INPUT is required (or --validate)")
+    if args.exercise is None:
+        raise UserError("score: --exercise is required (2MS, 30SCS, 8FUAG or US)")
+    score, kind = score_file(args.input, args.exercise, True if args.filtered else None)
+    print(f"{args.input} ({kind}): {score.summary()}")
+    for r in score.repetitions:
+        items = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()
+                          if v is not None)
+        print(f"  {items}")
+    if args.output:
+        from ..io.atomic import atomic_open
+
+        doc = {"input": str(args.input), "input_kind": kind, **score.to_dict()}
+        with atomic_open(args.output) as f:
+            f.write(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+        print(f"wrote {args.output}")
+    return 0
