@@ -9,6 +9,11 @@ Topics
                                  (id = joint index, body index 0; conversions convention)
   pub  kinect_ukf/link_lengths   sensor_msgs/JointState: name = link, position = length (m)
   pub  /diagnostics              diagnostic_msgs/DiagnosticArray every ``diagnostics_period_s``
+  pub  kinect_ukf/fitness        std_msgs/String, JSON: the fitness test's live score after every
+                                 merged frame (kinect_ukf_ros.fitness; layout in docs/fitness.md)
+  srv  ~/reset                   std_srvs/Trigger: restart the fitness scorer (a new test)
+  param exercise                 fitness test scored (2MS, 30SCS, 8FUAG, US; '' = the lower filter's
+                                 profile); a change restarts the scorer
 Every output carries the capture stamp of its input frame. The results of one frame are
 paired by stamp and merged by core.merge.merge_step (the roots averaged), as the offline
 core.pipeline.assemble does. A frame one chain has not delivered within
@@ -25,23 +30,31 @@ their other chain. The driver's status (kinect/driver_status) is carried as ``<m
 """
 from __future__ import annotations
 
+import json
 import sys
 import time
 from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ..core.chains import CHAIN_NAMES, get_chain
 from ..core.merge import merge_step
 from ..core.skeleton import JOINT_INDEX
+from ..fitness import EXERCISES as FITNESS_EXERCISES
+from ..fitness import make_scorer, sample_from_merged
 from . import conversions as conv
 from . import graph
 from .node_util import FRAME_QOS, LATCHED_QOS, declare, run
+
+#: Live fitness score (std_msgs/String holding JSON; docs/fitness.md).
+FITNESS_TOPIC = "kinect_ukf/fitness"
 
 
 class _ChainIn:
@@ -110,6 +123,65 @@ class MergerNode(Node):
                                  lambda msg: setattr(self, "driver_status", msg), LATCHED_QOS)
         self.create_timer(0.05, self._flush_stale)
         self.create_timer(self.get_parameter("diagnostics_period_s").value, self._publish_diagnostics)
+        self._init_fitness()
+
+    # -- fitness score -------------------------------------------------------------------
+    def _init_fitness(self) -> None:
+        declare(self, "exercise", "",
+                "Fitness test scored on kinect_ukf/fitness: 2MS, 30SCS, 8FUAG or US; empty: the lower-body "
+                "filter's profile as its status reports it. A change restarts the scorer.")
+        self.fitness = None  # (exercise, FitnessScorer)
+        self.pub_fitness = self.create_publisher(String, FITNESS_TOPIC, LATCHED_QOS)
+        self.create_service(Trigger, "~/reset", self._on_fitness_reset)
+        # Registered after declaring: declare_parameter runs these callbacks too.
+        self.add_on_set_parameters_callback(self._validate_fitness)
+        self.add_post_set_parameters_callback(self._apply_fitness)
+
+    def _validate_fitness(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == "exercise" and p.value not in ("", *FITNESS_EXERCISES):
+                return SetParametersResult(successful=False, reason=(
+                    f"exercise {p.value!r}: expected one of {', '.join(FITNESS_EXERCISES)} or '' (follow the filter)"))
+        return SetParametersResult(successful=True)
+
+    def _apply_fitness(self, params) -> None:
+        if any(p.name == "exercise" for p in params):
+            self._restart_fitness(self._fitness_exercise(None))
+
+    def _fitness_exercise(self, merged) -> str:
+        ex = self.get_parameter("exercise").value
+        if ex:
+            return ex
+        if merged is not None and "lower" in merged.results:
+            return merged.results["lower"].profile
+        return self.inputs["lower"].status.get("profile", "")
+
+    def _restart_fitness(self, exercise: str, stamp=None) -> None:
+        """A fresh scorer for ``exercise`` (none if it is not a fitness test); its empty score goes out."""
+        self.fitness = (exercise, make_scorer(exercise)) if exercise in FITNESS_EXERCISES else None
+        if self.fitness is not None:
+            self._publish_fitness(stamp)
+
+    def _on_fitness_reset(self, request, response):
+        self._restart_fitness(self._fitness_exercise(None))
+        response.success = True
+        response.message = f"fitness scorer restarted ({self.fitness[0] if self.fitness else 'no fitness test'})"
+        return response
+
+    def _score_frame(self, merged, stamp) -> None:
+        exercise = self._fitness_exercise(merged)
+        if self.fitness is None or self.fitness[0] != exercise:
+            self._restart_fitness(exercise, stamp)
+        if self.fitness is None:
+            return
+        self.fitness[1].push(sample_from_merged(merged))
+        self._publish_fitness(stamp, merged.time_s)
+
+    def _publish_fitness(self, stamp=None, frame_time_s=None) -> None:
+        doc = self.fitness[1].score().to_dict()
+        doc["stamp_ns"] = conv.ns_from_time_msg(stamp) if stamp is not None else None
+        doc["frame_time_s"] = frame_time_s
+        self.pub_fitness.publish(String(data=json.dumps(doc, allow_nan=False)))
 
     # -- input ---------------------------------------------------------------------------
     def _on_status(self, chain: str, msg: DiagnosticStatus) -> None:
@@ -215,6 +287,7 @@ class MergerNode(Node):
         self.pub_lengths.publish(lengths)
         self.last_out_ns = stamp_ns
         self.out["merged" if len(merged.chains) == 2 else "partial"] += 1
+        self._score_frame(merged, stamp)
         if len(merged.chains) == 1:
             self.out[f"{merged.chains[0]}_only"] += 1
 

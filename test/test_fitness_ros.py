@@ -1,0 +1,72 @@
+"""kinect_ukf/fitness over real DDS: the live score equals the offline one; reset and exercise switch."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from conftest_ros import requires_rclpy
+from ros_helpers import graph_for_test
+
+pytestmark = requires_rclpy
+
+
+def test_live_fitness_score_equals_offline_and_restarts_on_reset_and_exercise_change(ros_procs, ros_probe, tmp_path):
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    from kinect_ukf_ros.core.pipeline import filter_recording
+    from kinect_ukf_ros.evaluation.simulate import simulate, write_observed_csv
+    from kinect_ukf_ros.fitness import score_table
+    from kinect_ukf_ros.io import read_recording
+    from kinect_ukf_ros.ros import graph
+    from kinect_ukf_ros.ros.merger_node import FITNESS_TOPIC
+    from kinect_ukf_ros.ros.node_util import LATCHED_QOS
+
+    sim = simulate("30SCS", 9.0, 21)
+    path = write_observed_csv(tmp_path / "chair.csv", sim.observed)
+    times, pos, states = read_recording(path).main_participant(lost_after_s=0.5)
+    res = filter_recording(times, pos, states, "30SCS", parallel=False)
+    expected = score_table("30SCS", res.columns, res.table)
+    assert expected.count >= 2
+
+    box = ros_probe.subscribe(String, FITNESS_TOPIC, LATCHED_QOS)
+    specs = graph_for_test(exercise="30SCS", source="replay", replay_file=path, rate=1.0,
+                           extra={graph.MERGER_NAME: {"exercise": "30SCS"}})
+    ros_procs.start_graph(specs)
+    ros_probe.release_when_matched()
+
+    def latest():
+        return json.loads(box[-1].data) if box else None
+
+    driver = next(p for name, p, _ in ros_procs.procs if name == graph.DRIVER_NAME)
+    ok = ros_probe.spin_until(lambda: driver.poll() is not None, timeout_s=sim.truth.times_s[-1] + 30.0)
+    assert ok, "the replay did not end"
+    ros_probe.spin_until(lambda: False, 1.5)  # the last frames reach the merger and its score goes out
+    got = latest()
+    assert got is not None and got["exercise"] == "30SCS"
+    # Live times are capture stamps (s); offline ones the recording's clock: compare from the window start.
+    want = expected.to_dict()
+    assert got["count"] == want["count"]
+    assert [r["time_s"] - got["details"]["window_start_s"] for r in got["repetitions"]] == pytest.approx(
+        [r["time_s"] - want["details"]["window_start_s"] for r in want["repetitions"]], abs=1e-4)
+    assert got["frame_time_s"] - got["details"]["window_start_s"] == pytest.approx(
+        res.table[-1, 0] - want["details"]["window_start_s"], abs=1e-4)
+    assert got["confidence"] == pytest.approx(want["confidence"], abs=1e-4)
+
+    n_before = len(box)
+    resp = ros_probe.call(Trigger, f"/{graph.MERGER_NAME}/reset", Trigger.Request())
+    assert resp.success and "30SCS" in resp.message
+    assert ros_probe.spin_until(lambda: len(box) > n_before, 5.0)
+    fresh = latest()
+    assert fresh["exercise"] == "30SCS" and fresh["count"] is None and fresh["repetitions"] == []
+
+    req = SetParameters.Request(parameters=[Parameter("exercise", value="US").to_parameter_msg()])
+    assert ros_probe.call(SetParameters, f"/{graph.MERGER_NAME}/set_parameters", req).results[0].successful
+    assert ros_probe.spin_until(lambda: latest()["exercise"] == "US", 5.0)
+    assert latest()["time_s"] is None and latest()["confidence"] == 0.0
+    bad = SetParameters.Request(parameters=[Parameter("exercise", value="HOP").to_parameter_msg()])
+    result = ros_probe.call(SetParameters, f"/{graph.MERGER_NAME}/set_parameters", bad).results[0]
+    assert not result.successful and "expected one of" in result.reason
