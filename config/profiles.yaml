@@ -44,6 +44,9 @@
 #                            on the pelvis's flexion axis, so the lower chain's joints barely see its tilt,
 #                            and hip flexion absorbed it (simulated chair stand: pelvis -47 deg for a true
 #                            -7, hip flexion 36 deg for a true 81, the leg positions right all along).
+#   twist_prior_sd_rad       the same, for the spins the joints barely see (spine_mid, spine_shoulder and neck
+#                            rotation, the clavicles' spin and protraction): they trade with the root's heading
+#                            and with each other, and wandered to +-360 deg in simulated chair stands.
 #
 # A site can add a profile here (a new top-level key under `profiles`) without code changes.
 profiles:
@@ -56,6 +59,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    twist_prior_sd_rad: 0.35
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10
@@ -96,6 +100,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    twist_prior_sd_rad: 0.35
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10
@@ -136,6 +141,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    twist_prior_sd_rad: 0.35
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10
@@ -176,6 +182,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    twist_prior_sd_rad: 0.35
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10

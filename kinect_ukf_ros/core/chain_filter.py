@@ -63,6 +63,11 @@ from .skeleton import FRAME_PERIOD_S, JOINT_INDEX, TrackingState
 from .ukf import BatchedUKF, FilterpyUKF
 
 ROOT = JOINT_INDEX["spine_base"]
+#: DOFs the joint positions barely observe (see ``_set_noise``).
+PELVIS_TILT_DOFS = ("pelvis_flexion", "pelvis_abduction")
+TWIST_DOFS = ("spine_mid_rotation", "spine_shoulder_rotation", "neck_rotation",
+              "sternoclavicular_left_flexion", "sternoclavicular_right_flexion",
+              "sternoclavicular_left_rotation", "sternoclavicular_right_rotation")
 
 
 @dataclass
@@ -238,11 +243,13 @@ class ChainFilter:
         self._r_tracked = self.profile.observation_variance_m2
         self._r_inferred = self.profile.observation_variance_m2 * self.profile.inferred_variance_scale
         # The neutral-posture prior: every angle but the root's heading (free: a person may
-        # face any way), the pelvis tilt tighter (the hips lie almost on its axis, so the
-        # joints barely see it, and hip flexion would absorb it).
+        # face any way); tighter on the DOFs the joint positions barely see: the pelvis tilt
+        # (the hips lie almost on its axis, so hip flexion would absorb it) and the twists
+        # (spine, neck and clavicle spins, which trade with the root's heading and each other).
         names = self.chain.dof_names
         prior = [i for i, d in enumerate(names) if d != f"{self.chain.blocks[0].name}_rotation"]
-        sd = np.array([self.profile.pelvis_tilt_prior_sd_rad if names[i] in ("pelvis_flexion", "pelvis_abduction")
+        sd = np.array([self.profile.pelvis_tilt_prior_sd_rad if names[i] in PELVIS_TILT_DOFS
+                       else self.profile.twist_prior_sd_rad if names[i] in TWIST_DOFS
                        else self.profile.angle_prior_sd_rad for i in prior])
         self._prior_idx = self.chain.angle_idx[prior]
         self._prior_mean = np.zeros(len(prior))

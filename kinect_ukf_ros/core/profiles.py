@@ -36,7 +36,7 @@ CHAIN_GROUPS = {
 VELOCITY_UNITS = ("per_frame", "per_second")
 
 SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad",
-               "pelvis_tilt_prior_sd_rad", "gate_chi2")
+               "pelvis_tilt_prior_sd_rad", "twist_prior_sd_rad", "gate_chi2")
 
 
 def chain_keys(chain_name: str) -> tuple[str, ...]:
@@ -120,6 +120,8 @@ class Profile:
         SD of the weak neutral-posture pseudo-observation on every angle (see chain_filter).
     pelvis_tilt_prior_sd_rad : float
         The same prior's SD for pelvis flexion and abduction (nearly unobservable).
+    twist_prior_sd_rad : float
+        The same for the spine, neck and clavicle spins (``chain_filter.TWIST_DOFS``).
     gate_chi2 : float
         Innovation gate per joint (squared Mahalanobis distance, 3 dof).
     divergence_frames : int
@@ -140,6 +142,7 @@ class Profile:
     reinit_after_s: float
     angle_prior_sd_rad: float
     pelvis_tilt_prior_sd_rad: float
+    twist_prior_sd_rad: float
     gate_chi2: float
     divergence_frames: int
     gate_max_frames: int
@@ -171,6 +174,7 @@ class Profile:
             "reinit_after_s": self.reinit_after_s,
             "angle_prior_sd_rad": self.angle_prior_sd_rad,
             "pelvis_tilt_prior_sd_rad": self.pelvis_tilt_prior_sd_rad,
+            "twist_prior_sd_rad": self.twist_prior_sd_rad,
             "gate_chi2": self.gate_chi2,
             "divergence_frames": self.divergence_frames,
             "gate_max_frames": self.gate_max_frames,
