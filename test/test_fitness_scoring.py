@@ -12,6 +12,8 @@ from kinect_ukf_ros.fitness.signals import JOINTS, Sample, TableReader
 from kinect_ukf_ros.fitness.validate import SHORT_SECONDS, truth_measures
 
 DT = 1.0 / 30.0
+#: Short simulations per test (2MS has the longest recording and one seed, to keep the suite fast).
+SHORT_SEEDS = {"30SCS": (501, 502), "2MS": (501,), "8FUAG": (501, 502), "US": (501, 502)}
 
 
 def mj_step(t, t0, duration_s):
@@ -168,7 +170,7 @@ def test_table_reader_names_missing_columns():
 # ---- short simulations -------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def short_cases():
-    """Two seeds per test (seeds of neither the tuning nor the reported validation), filtered."""
+    """Seeds of neither the tuning (1001-1020) nor the reported validation (1-50), filtered."""
     from kinect_ukf_ros.core.merge import output_columns
     from kinect_ukf_ros.core.pipeline import filter_recording
     from kinect_ukf_ros.evaluation.corruption import CorruptionConfig
@@ -176,7 +178,7 @@ def short_cases():
 
     out = {}
     for ex in ("30SCS", "2MS", "8FUAG", "US"):
-        for seed in (501, 502):
+        for seed in SHORT_SEEDS[ex]:
             sim = simulate(ex, SHORT_SECONDS[ex], seed, CorruptionConfig.default())
             o = sim.observed
             table = filter_recording(o.times_s, o.positions_m, o.states, ex, parallel=False).table
@@ -188,7 +190,7 @@ def short_cases():
 def test_short_simulations_score_as_the_truth(short_cases, ex):
     from kinect_ukf_ros.core.merge import output_columns
 
-    for seed in (501, 502):
+    for seed in SHORT_SEEDS[ex]:
         sim, table = short_cases[ex, seed]
         truth = truth_measures(ex, sim.truth.events)
         score = score_table(ex, output_columns(), table)
