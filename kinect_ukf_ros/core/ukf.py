@@ -94,10 +94,11 @@ def unscented_transform(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, nois
     """
     a = sigmas - sigmas[0]
     m = Wm @ a
-    s = Wc @ a
-    P = (a.T * Wc) @ a - np.outer(m, s) - np.outer(s, m) + Wc.sum() * np.outer(m, m)
+    u = Wc @ a - (0.5 * Wc.sum()) * m  # so that -m s^T - s m^T + (sum Wc) m m^T = -m u^T - u m^T
+    mu = m[:, None] * u
+    P = (a.T * Wc) @ a - mu - mu.T
     if noise_cov is not None:
-        P = P + noise_cov
+        P += noise_cov
     return sigmas[0] + m, P
 
 
@@ -108,12 +109,15 @@ class CholeskyRepair:
         self.count = 0
 
     def __call__(self, a: np.ndarray) -> np.ndarray:
-        """Upper factor ``U`` with ``U^T U = a`` (scipy's default, as filterpy uses)."""
+        """Upper factor ``U`` with ``U^T U = a`` (the form filterpy's sigma points use)."""
         try:
-            return scipy.linalg.cholesky(a)
-        except (np.linalg.LinAlgError, ValueError):
-            self.count += 1
-            return scipy.linalg.cholesky(nearest_positive_definite(a))
+            u = np.linalg.cholesky(a).T
+            if np.isfinite(u[-1, -1]):  # NaN anywhere in a reaches the last pivot
+                return u
+        except np.linalg.LinAlgError:
+            pass
+        self.count += 1
+        return scipy.linalg.cholesky(nearest_positive_definite(a))
 
 
 def nearest_positive_definite(a: np.ndarray, floor: float = 1e-12) -> np.ndarray:
