@@ -440,9 +440,10 @@ class ChainFilter:
     def _unswap(self, z: np.ndarray, d2: np.ndarray, mask: np.ndarray, mahalanobis2):
         """Undo a left/right swap of the limbs' distal joints (the Kinect's classic error).
 
-        If the paired joints (knees, ankles, feet; elbows, wrists) fit the prediction far
-        better exchanged (their summed squared Mahalanobis distance below a quarter of the
-        unexchanged one, which itself fails the gate), the observation is exchanged back.
+        When one of the paired joints (knees, ankles, feet; elbows, wrists) fails the gate
+        and the pairs fit the prediction far better exchanged (their summed squared
+        Mahalanobis distance below a quarter of the unexchanged one), the observation is
+        exchanged back.
         Returns ``(z, d2, swapped)``.
         """
         pairs = [(a, b) for a, b in self._swap_pairs if mask[a] and mask[b]]
@@ -450,9 +451,9 @@ class ChainFilter:
             return z, d2, False
         used = np.cumsum(mask) - 1  # chain joint index -> row in the observation
         rows = np.array([used[j] for pair in pairs for j in pair])
-        now = d2[rows].sum()
-        if not now > self.profile.gate_chi2:
+        if not (d2[rows] > self.profile.gate_chi2).any():  # no paired joint fails the gate: no swap
             return z, d2, False
+        now = d2[rows].sum()
         zs = z.copy()
         for a, b in pairs:
             ra, rb = 3 * used[a], 3 * used[b]
