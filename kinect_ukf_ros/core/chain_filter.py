@@ -371,18 +371,20 @@ class ChainFilter:
         r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred, self._r_tracked)
         n_obs = int(mask.sum())
         m = 3 * n_obs
-        # Joint positions, then the neutral-posture pseudo-observation of every angle.
-        z = np.concatenate([obs_pos[mask].ravel(), self._prior_mean])
-        R = np.diag(np.concatenate([np.repeat(r, 3), self._prior_var]))
+        # The joint positions through the UKF; the neutral-posture pseudo-observation of the
+        # angles (linear: x[prior_idx] = 0) follows as an exact linear Kalman update, which is
+        # the same posterior as one joint update (the unscented transform of a linear function
+        # is exact), with a smaller innovation covariance to invert.
+        z = obs_pos[mask].ravel()
+        R = np.diag(np.repeat(r, 3))
         x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
-        directions, ai = self._directions, self._prior_idx
+        directions = self._directions
         fast = self.engine == "fast"
 
         def make_hx(joints: np.ndarray):
             if fast:
-                return lambda sig: np.concatenate(
-                    [forward_kinematics(chain, sig, directions)[:, joints].reshape(len(sig), -1), sig[:, ai]], axis=1)
-            return lambda x: np.concatenate([forward_kinematics(chain, x, directions)[joints].ravel(), x[ai]])
+                return lambda sig: forward_kinematics(chain, sig, directions)[:, joints].reshape(len(sig), -1)
+            return lambda x: forward_kinematics(chain, x, directions)[joints].ravel()
 
         hx = make_hx(mask)
         with np.errstate(all="ignore"):  # non-finite results are caught below
@@ -424,13 +426,12 @@ class ChainFilter:
                     return 0.0, 0, gated_mask, n_gated
                 keep_joint = mask.copy()
                 keep_joint[used[gated]] = False
-                keep = np.concatenate([np.repeat(~gated, 3), np.ones(len(ai), bool)])
+                keep = np.repeat(~gated, 3)
                 z, R = z[keep], R[np.ix_(keep, keep)]
                 hx, predicted, n_obs = make_hx(keep_joint), None, n_obs - n_gated
                 m = 3 * n_obs
-            self.ukf.update(z, R, hx, predicted=predicted)
-            y = self.ukf.y[:m]  # NIS of the joint observations (the angle prior left out)
-            nis = float(y @ np.linalg.solve(self.ukf.S[:m, :m], y))
+            nis = self.ukf.update(z, R, hx, predicted=predicted)  # NIS of the joint observations
+            self.ukf.linear_update(self._prior_idx, self._prior_mean, self._prior_var)
         if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
             self._restore(x_prior, P_prior)
             self.counters.rejected_updates += 1

@@ -137,6 +137,20 @@ def sigma_points(x: np.ndarray, P: np.ndarray, w: MerweWeights, sqrt: Callable) 
     return np.concatenate([x[None, :], x + U, x - U], axis=0)
 
 
+def linear_update(x: np.ndarray, P: np.ndarray, idx: np.ndarray, z: np.ndarray,
+                  r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact Kalman update with the linear observation ``x[idx]`` of ``z`` (k,), variances ``r`` (k,).
+
+    ``K = P H^T (H P H^T + R)^-1``, ``x += K (z - x[idx])``, ``P -= K H P``, symmetrised.
+    """
+    PHt = P[:, idx]
+    S = PHt[idx] + np.diag(r)
+    K = PHt @ np.linalg.inv(S)
+    x = x + K @ (z - x[idx])
+    P = P - K @ PHt.T
+    return x, 0.5 * (P + P.T)
+
+
 class BatchedUKF:
     """The fast UKF: every sigma point goes through F and H in one numpy call.
 
@@ -195,6 +209,10 @@ class BatchedUKF:
         self.y, self.S = y, S
         return float(y @ SI @ y)
 
+    def linear_update(self, idx: np.ndarray, z: np.ndarray, r: np.ndarray) -> None:
+        """A linear observation ``x[idx] = z`` after :meth:`update` (see :func:`linear_update`)."""
+        self.x, self.P = linear_update(self.x, self.P, idx, z, r)
+
 
 class FilterpyUKF:
     """The same model through stock ``filterpy.kalman.UnscentedKalmanFilter`` (reference path).
@@ -251,3 +269,6 @@ class FilterpyUKF:
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         self.y, self.S = self.ukf.y, self.ukf.S
         return float(self.y @ self.ukf.SI @ self.y)
+
+    def linear_update(self, idx: np.ndarray, z: np.ndarray, r: np.ndarray) -> None:
+        self.ukf.x, self.ukf.P = linear_update(self.ukf.x, self.ukf.P, idx, z, r)
