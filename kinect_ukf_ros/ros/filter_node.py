@@ -125,7 +125,7 @@ class FilterNode(Node):
         self._profile_since_ns = 0
         self._profile_pending_since = True
         # Accounting of every frame taken from kinect/bodies (status): frames_in = results_out +
-        # frames_dropped_{stale,duplicate,future}_stamp + frames_before_person + frames_dropped_filter +
+        # frames_dropped_{stale,duplicate,future,no}_stamp + frames_before_person + frames_dropped_filter +
         # frames_discarded_reset + frames_pending. frames_dropped_queue_overflow never reached the node.
         self._stats = {"frames_in": 0, "results_out": 0, "no_participant": 0, "frames_before_person": 0,
                        "frames_dropped_filter": 0, "frames_discarded_reset": 0, "frames_pending": 0}
@@ -216,8 +216,9 @@ class FilterNode(Node):
             self._drop("stale_stamp", what=f"stamp {(last - stamp_ns) * 1e-9:.3f} s before the last frame's")
             return False
         max_future = float(self.get_parameter("max_future_stamp_s").value)
-        ahead_s = (stamp_ns - self.get_clock().now().nanoseconds) * 1e-9
-        if max_future > 0 and ahead_s > max_future:
+        now_ns = self.get_clock().now().nanoseconds
+        ahead_s = (stamp_ns - now_ns) * 1e-9
+        if max_future > 0 and now_ns > 0 and ahead_s > max_future:  # now 0: sim time with no /clock yet
             self._drop("future_stamp", what=f"stamp {ahead_s:.1f} s ahead of this node's clock")
             return False
         self._last_stamp_ns = stamp_ns
