@@ -58,6 +58,12 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None, logger_
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
+    except Exception:
+        # SIGINT/SIGTERM shut the context down from rclpy's signal thread; a callback running at that
+        # moment fails on its next publish ("context is invalid"). That is a clean stop, not a crash.
+        if rclpy.ok():
+            raise
+        code = 0
     finally:
         if node is not None:
             node.destroy_node()
