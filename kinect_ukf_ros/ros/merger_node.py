@@ -274,17 +274,16 @@ class MergerNode(Node):
             return
         stamp = entry["stamp"]
         header = Header(stamp=stamp, frame_id="")
-        js = JointState(header=header, name=list(merged.dof_names),
-                        position=[float(v) for v in merged.angles_rad],
-                        velocity=[float(v) for v in merged.velocities_rad_s])
-        lengths = JointState(header=header, name=list(merged.link_names),
-                             position=[float(v) for v in merged.lengths_m])
+        # joint_states first: it is what the coaching stack waits for; the skeleton markers
+        # (the costliest message to build) last.
+        self.pub_joint_states.publish(JointState(header=header, name=list(merged.dof_names),
+                                                 position=[float(v) for v in merged.angles_rad],
+                                                 velocity=[float(v) for v in merged.velocities_rad_s]))
+        self.pub_lengths.publish(JointState(header=header, name=list(merged.link_names),
+                                            position=[float(v) for v in merged.lengths_m]))
         frame_id = entry["frame_id"] or self.get_parameter("frame_id").value
-        skeleton = conv.markers_from_positions(
-            {JOINT_INDEX[n]: p for n, p in zip(merged.joint_names, merged.positions_m)}, stamp, frame_id)
-        self.pub_joint_states.publish(js)
-        self.pub_skeleton.publish(skeleton)
-        self.pub_lengths.publish(lengths)
+        self.pub_skeleton.publish(conv.markers_from_positions(
+            {JOINT_INDEX[n]: p for n, p in zip(merged.joint_names, merged.positions_m)}, stamp, frame_id))
         self.last_out_ns = stamp_ns
         self.out["merged" if len(merged.chains) == 2 else "partial"] += 1
         self._score_frame(merged, stamp)
