@@ -51,3 +51,4 @@ kinect_ukf_merger:
     frame_id: depth_camera_link
     max_pending_frames: 1000  # frames waiting for the other chain, at most (then sent with one chain)
     drop_log_period_s: 10.0
+    exercise: ""              # fitness scoring on kinect_ukf/fitness: empty = follow the lower filter's profile
