@@ -84,6 +84,12 @@ class _ChainIn:
 
 
 class MergerNode(Node):
+    def destroy_node(self) -> None:
+        # One line for whoever started the graph (kinect-ukf launch, the demo): plain stderr, as
+        # rclpy logging may already be shut down by Ctrl-C.
+        print(_summary(self), file=sys.stderr, flush=True)
+        super().destroy_node()
+
     def __init__(self, **kwargs) -> None:
         super().__init__("kinect_ukf_merger", **kwargs)
         self.done = False
@@ -362,6 +368,13 @@ class MergerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     return run(MergerNode, args)
+
+
+def _summary(node: "MergerNode") -> str:
+    o = node.out
+    return (f"[{node.get_name()}] published {o['merged'] + o['partial']} frames on {graph.JOINT_STATES_TOPIC} "
+            f"({o['merged']} with both chains, {o['partial']} with one); "
+            f"skipped non-finite {o['non_finite_skipped']}, late {o['late_dropped']}")
 
 
 if __name__ == "__main__":
