@@ -15,6 +15,19 @@ from ..core.errors import UserError
 SUBCOMMANDS = ("filter_cmd", "plot_cmd", "bench_cmd", "launch_cmd", "simulate_cmd", "evaluate_cmd", "score_cmd")
 
 
+def exercise_choices() -> tuple[str, ...]:
+    """Profile names for ``--exercise``: every profile in config/profiles.yaml (a site's own
+    included), or the paper's four if that file cannot be read (the error then comes later,
+    as one line, when the profile is loaded)."""
+    from ..core.errors import ProfileError
+    from ..core.profiles import EXERCISES, load_profiles
+
+    try:
+        return tuple(load_profiles())
+    except ProfileError:
+        return EXERCISES
+
+
 def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Make ``parser`` report option mistakes as one line on stderr (exit 2), without the usage."""
     def error(message: str) -> None:

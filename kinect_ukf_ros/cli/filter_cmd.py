@@ -19,8 +19,8 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from ..core.errors import UserError
-from ..core.profiles import EXERCISES
 from ..io import FILTERED_SUFFIX, list_recordings, read_recording, write_table_csv
+from . import exercise_choices
 
 
 @dataclass
@@ -75,7 +75,7 @@ def register(subparsers) -> None:
                     "the Kinect SDK dump (detected from the content).",
     )
     p.add_argument("input", metavar="INPUT", type=Path, help="recording file, or a folder of recordings")
-    p.add_argument("--exercise", required=True, choices=EXERCISES, help="exercise profile")
+    p.add_argument("--exercise", required=True, choices=exercise_choices(), help="exercise profile")
     p.add_argument("-o", "--output", required=True, type=Path, metavar="OUTPUT",
                    help="output CSV (for a folder INPUT: the output folder, created if missing; "
                         f"outputs are named <input stem>{FILTERED_SUFFIX})")
@@ -98,7 +98,7 @@ def filter_file(input_path: Path, output_path: Path, exercise: str, parallel: bo
     output_path : Path
         Output CSV; written to a temporary file beside it, then renamed over it.
     exercise : str
-        Exercise profile name (``EXERCISES``).
+        Exercise profile name (any profile in config/profiles.yaml).
     parallel : bool
         Run the two chains in two processes.
     progress_bar : bool

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import UserError
-from ..core.profiles import EXERCISES
 from ..core.skeleton import JOINT_INDEX
 from ..io import read_recording, read_table_csv
+from . import exercise_choices
 
 DEFAULT_JOINTS = ("knee_right", "hip_right", "foot_left")
 DEFAULT_ANGLES = ("knee_left_flexion",)
@@ -36,7 +36,7 @@ def register(subparsers) -> None:
                     "--filtered gives its filtered CSV (from kinect-ukf filter).",
     )
     p.add_argument("input", metavar="INPUT", type=Path, help="recording file (any supported format)")
-    p.add_argument("--exercise", choices=EXERCISES, help="exercise profile (required unless --filtered)")
+    p.add_argument("--exercise", choices=exercise_choices(), help="exercise profile (required unless --filtered)")
     p.add_argument("--filtered", type=Path, metavar="FILE", help="already-filtered CSV of INPUT")
     p.add_argument("-o", "--output", required=True, type=Path, metavar="OUTDIR",
                    help="folder for the PNG files (created if missing)")
