@@ -441,10 +441,9 @@ class ChainFilter:
     def _unswap(self, z: np.ndarray, d2: np.ndarray, mask: np.ndarray, mahalanobis2):
         """Undo a left/right swap of the limbs' distal joints (the Kinect's classic error).
 
-        When one of the paired joints (knees, ankles, feet; elbows, wrists) fails the gate
-        and the pairs fit the prediction far better exchanged (their summed squared
-        Mahalanobis distance below a quarter of the unexchanged one), the observation is
-        exchanged back.
+        When the paired joints (knees, ankles, feet; elbows, wrists) fit the prediction far
+        better exchanged (their summed squared Mahalanobis distance below a quarter of the
+        unexchanged one), the observation is exchanged back.
         Returns ``(z, d2, swapped)``.
         """
         pairs = [(a, b) for a, b in self._swap_pairs if mask[a] and mask[b]]
@@ -452,8 +451,9 @@ class ChainFilter:
             return z, d2, False
         used = np.cumsum(mask) - 1  # chain joint index -> row in the observation
         rows = np.array([used[j] for pair in pairs for j in pair])
-        if not (d2[rows] > self.profile.gate_chi2).any():  # no paired joint fails the gate: no swap
-            return z, d2, False
+        # Tested on every frame: under a loose profile a swapped leg can pass the gate joint by
+        # joint and still fit far better exchanged (testing only when a paired joint failed the
+        # gate raised the 2MS p99 error under faults from 168 to 182 mm).
         now = d2[rows].sum()
         zs = z.copy()
         for a, b in pairs:
