@@ -61,3 +61,24 @@ def test_jerk_of_a_quadratic_path_is_zero():
     p = np.zeros((100, 25, 3))
     p[:, JOINT_INDEX["knee_left"], 0] = 0.5 * t ** 2
     assert metrics.mean_squared_jerk(p, t) < 1e-12
+
+
+def test_recovery_after_faults_times_the_return_to_the_clean_level():
+    from kinect_ukf_ros.evaluation.metrics import MODELLED_JOINTS, recovery_after_faults
+    from kinect_ukf_ros.core.skeleton import JOINT_INDEX
+
+    n = 300
+    t = np.arange(n) / 30.0
+    truth = np.zeros((n, 25, 3))
+    est = truth.copy()
+    idx = [JOINT_INDEX[j] for j in MODELLED_JOINTS]
+    est[:, idx, 0] = 0.01                  # 10 mm clean error everywhere
+    fault = np.zeros(n, bool)
+    fault[100:110] = True                  # an episode ending at frame 110
+    est[100:110, idx, 0] = 0.2
+    est[110:125, idx, 0] = 0.05            # 5x the clean level for 15 frames (0.5 s), then back
+    fault[200:205] = True                  # a second episode, never recovered within 1 s
+    est[200:300, idx, 0] = 0.1
+    r = recovery_after_faults(est, truth, t, np.arange(n), fault)
+    assert r["episodes"] == 2 and r["recovered_fraction"] == 0.5
+    assert abs(r["median_recovery_ms"] - 500.0) < 1e-6 and abs(r["clean_level_mm"] - 10.0) < 1e-9

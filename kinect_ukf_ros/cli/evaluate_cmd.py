@@ -97,6 +97,12 @@ def checks(results: dict, faults: bool = False) -> list[tuple[str, bool, str]]:
         rows.append((f"{ex}: no ukf frame outside the anatomical ranges", u["out_of_range_frames"] == 0,
                      f"{u['out_of_range_frames']:g} frames"))
         if faults:
+            if "recovery_recovered_fraction" in u:
+                frac = u["recovery_recovered_fraction"]
+                rows.append((f"{ex}: back within 2x the clean error within 1 s after a fault", frac >= 1.0,
+                             f"{100 * frac:.0f}% of {u['recovery_episodes']:g} episodes, median "
+                             f"{u['recovery_median_recovery_ms']:.0f} ms (raw: "
+                             f"{100 * r['raw'].get('recovery_recovered_fraction', float('nan')):.0f}%)"))
             if "ukf_nogate" in r:
                 g, n = u["p99_mm"], r["ukf_nogate"]["p99_mm"]
                 rows.append((f"{ex}: gating cuts p99 error by >= 50%", g <= 0.5 * n,

@@ -144,6 +144,9 @@ def evaluate_simulation(sim: Simulation, methods=METHODS, parallel: bool = False
             res = geom = metrics.summarise(obs.times_s, est, truth_m, metrics.geometric_angles_rad(est), truth_geom)
         for key in ("angle", "knee", "hip", "elbow"):
             res[f"{key}_geom_rmse_deg"] = geom[f"{key}_rmse_deg"]
+        if obs.fault_frames is not None and obs.fault_frames.any():
+            rec = metrics.recovery_after_faults(est, truth_m, obs.times_s, idx, obs.fault_frames)
+            res.update({f"recovery_{k}": v for k, v in rec.items()})
         out[method] = res
     out["truth"] = {"jerk_m2_s6": metrics.mean_squared_jerk(truth_m, obs.times_s)}
     return out
@@ -153,8 +156,9 @@ def average(results: list[dict[str, dict]]) -> dict[str, dict]:
     """Mean of each metric over several simulations (same methods)."""
     out: dict[str, dict] = {}
     for method in results[0]:
-        keys = results[0][method].keys()
-        out[method] = {k: float(np.nanmean([r[method][k] for r in results])) for k in keys}
+        keys = dict.fromkeys(k for r in results for k in r[method])
+        with np.errstate(all="ignore"):
+            out[method] = {k: float(np.nanmean([r[method].get(k, np.nan) for r in results])) for k in keys}
     return out
 
 

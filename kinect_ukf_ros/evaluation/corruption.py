@@ -148,12 +148,15 @@ class Corrupted:
     states : ndarray of int8, shape (M, 25)
     frame_index : ndarray of int, shape (M,)
         Index of each delivered frame in the truth.
+    fault_frames : ndarray of bool, shape (N,), optional
+        Truth frames inside a jump or leg-swap episode (for recovery figures).
     """
 
     times_s: np.ndarray
     positions_m: np.ndarray
     states: np.ndarray
     frame_index: np.ndarray
+    fault_frames: np.ndarray | None = None
 
 
 def _ou(rng: np.random.Generator, n: int, k: int, tau_s: float, dt_s: float) -> np.ndarray:
@@ -221,6 +224,7 @@ def corrupt(times_s: np.ndarray, truth_m: np.ndarray, angles_rad: dict[str, np.n
     n = len(times_s)
     pos = truth_m.copy()
     states = np.full((n, N_JOINTS), 2, dtype=np.int8)
+    fault = np.zeros(n, dtype=bool)
     fps = 1.0 / FRAME_PERIOD_S
     if cfg.length:
         pos = breathe_lengths(truth_m, angles_rad, cfg, rng)
@@ -244,6 +248,7 @@ def corrupt(times_s: np.ndarray, truth_m: np.ndarray, angles_rad: dict[str, np.n
             direction = rng.standard_normal(3)
             direction /= np.linalg.norm(direction)
             pos[start:start + length, joints] += rng.uniform(0.1, 0.3) * direction
+            fault[start:start + length] = True
             if rng.random() < 0.5:
                 states[start:start + length, joints] = 1
     if cfg.swaps:
@@ -253,6 +258,7 @@ def corrupt(times_s: np.ndarray, truth_m: np.ndarray, angles_rad: dict[str, np.n
             sl = slice(start, start + length)
             a, b = pos[sl][:, left].copy(), pos[sl][:, right].copy()
             pos[sl, left], pos[sl, right] = b, a
+            fault[sl] = True
     if cfg.jitter or cfg.outliers:
         sd = np.array([cfg.jitter_sd_mm[name] for name in JOINT_NAMES]) * 1e-3 if cfg.jitter else np.zeros(N_JOINTS)
         noise = rng.standard_normal((n, N_JOINTS, 3)) * sd[None, :, None]
@@ -273,4 +279,4 @@ def corrupt(times_s: np.ndarray, truth_m: np.ndarray, angles_rad: dict[str, np.n
         stamps = stamps + rng.normal(0.0, cfg.timestamp_sd_s, len(stamps))
         stamps = np.maximum.accumulate(stamps)  # never backwards
         stamps[1:] = np.maximum(stamps[1:], stamps[:-1] + 1e-4)
-    return Corrupted(stamps, pos[idx], states[idx], idx)
+    return Corrupted(stamps, pos[idx], states[idx], idx, fault)

@@ -254,3 +254,48 @@ def summarise(times_s: np.ndarray, est_m: np.ndarray, truth_m: np.ndarray,
     out["lag_ms"] = 1e3 * lag_s(est_m, truth_m, times_s, skip_frames=skip_frames)
     out["jerk_m2_s6"] = mean_squared_jerk(est_m, times_s, skip_frames=skip_frames)
     return out
+
+
+def recovery_after_faults(est_m: np.ndarray, truth_m: np.ndarray, times_s: np.ndarray, frame_index: np.ndarray,
+                          fault_frames: np.ndarray, within_s: float = 1.0, factor: float = 2.0) -> dict:
+    """How fast the error comes back after each fault episode ends.
+
+    The clean level is the median per-frame RMS error (over the modelled joints) of the
+    delivered frames outside every fault episode and more than ``within_s`` after one,
+    skipping the calibration second. An episode counts as recovered when, within
+    ``within_s`` of its end, a frame's RMS error is back at most ``factor`` times the clean
+    level and stays there for 5 frames.
+
+    Returns ``{"episodes", "recovered_fraction", "median_recovery_ms", "clean_level_mm"}``
+    (NaN where there is no episode).
+    """
+    err = position_errors_m(est_m, truth_m, skip_frames=0)
+    with np.errstate(invalid="ignore"):
+        frame_rms = np.sqrt(np.nanmean(err ** 2, axis=1))
+    fault = np.asarray(fault_frames, bool)[frame_index]
+    ends = np.flatnonzero(fault[:-1] & ~fault[1:]) + 1  # first clean delivered frame after an episode
+    ends = ends[frame_index[ends] >= SKIP_FRAMES]
+    near = np.zeros(len(times_s), bool)
+    for e in ends:
+        near |= (times_s >= times_s[e]) & (times_s < times_s[e] + within_s)
+    clean = ~fault & ~near & (frame_index >= SKIP_FRAMES) & np.isfinite(frame_rms)
+    if not ends.size or not clean.any():
+        return {"episodes": int(ends.size), "recovered_fraction": float("nan"),
+                "median_recovery_ms": float("nan"), "clean_level_mm": float("nan")}
+    level = float(np.median(frame_rms[clean]))
+    ok = frame_rms <= factor * level
+    times = []
+    for e in ends:
+        t_end = times_s[e]
+        hit = None
+        for i in range(e, len(times_s)):
+            if times_s[i] > t_end + within_s or fault[i]:
+                break
+            if ok[i:i + 5].all() and len(ok[i:i + 5]) == 5:
+                hit = times_s[i] - t_end
+                break
+        times.append(np.nan if hit is None else hit)
+    times = np.array(times)
+    return {"episodes": int(ends.size), "recovered_fraction": float(np.mean(np.isfinite(times))),
+            "median_recovery_ms": float(1e3 * np.nanmedian(times)) if np.isfinite(times).any() else float("nan"),
+            "clean_level_mm": 1e3 * level}
