@@ -1,7 +1,6 @@
 """Profiles: the paper's Tables 1-3, read from config/profiles.yaml, and their validation."""
 import copy
 
-import numpy as np
 import pytest
 
 from kinect_ukf_ros.core.chains import CHAINS

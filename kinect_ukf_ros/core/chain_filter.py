@@ -50,7 +50,7 @@ and catch non-anatomical postures):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

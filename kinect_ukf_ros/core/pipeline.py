@@ -46,12 +46,7 @@ class RecordingResult:
 def _worker(chain: str, profile: dict, times, positions, states, engine: str, out_q, options: dict) -> None:
     """Spawned process: filter one chain and send progress and the results back."""
     try:
-        last = [0]
-
-        def progress(n: int) -> None:
-            out_q.put(("progress", chain, n - last[0]))
-            last[0] = n
-
+        progress = _delta(lambda d: out_q.put(("progress", chain, d)))
         results = filter_chain(chain, profile, times, positions, states, engine=engine, progress=progress, **options)
         out_q.put(("done", chain, results))
     except BaseException:  # report any failure to the parent instead of dying silently
@@ -122,6 +117,7 @@ def filter_recording(times_s: np.ndarray, positions_m: np.ndarray, states: np.nd
 
 
 def _delta(progress: Callable[[int], None]) -> Callable[[int], None]:
+    """Turn a callback of cumulative counts into one of increments."""
     last = [0]
 
     def f(n: int) -> None:
