@@ -44,6 +44,15 @@
 #                            on the pelvis's flexion axis, so the lower chain's joints barely see its tilt,
 #                            and hip flexion absorbed it (simulated chair stand: pelvis -47 deg for a true
 #                            -7, hip flexion 36 deg for a true 81, the leg positions right all along).
+#   joint_variance_scale     per kind of joint (hip, knee, ankle, foot, elbow, wrist, ...; the joint name
+#                            without its side), a multiplier of observation_variance_m2; kinds not named
+#                            keep 1. The paper's R is one value for every joint; the Kinect's ankles and feet
+#                            are its noisiest joints (Otte et al. 2016) and the shank, whose far end they are,
+#                            breathes by 27-29 mm SD (KIMORE, facts.md), so with R = 1e-4 (1 cm SD) they pull
+#                            the constant-length leg off and the knee with it. 10 gives them about 3 cm SD.
+#                            Measured (docs/evaluation.md): 2MS knee-peak height error SD 1.2 -> 0.6 cm and leg
+#                            RMSE 21.6 -> 19.7 mm; 30SCS and US better too. 8FUAG has no scale: its R is already
+#                            1e-3 (3 cm SD for every joint), and 10 on top made it worse (legs 19.6 -> 23.2 mm).
 #   twist_prior_sd_rad       the same, for the spins the joints barely see (spine_mid, spine_shoulder and neck
 #                            rotation, the clavicles' spin and protraction): they trade with the root's heading
 #                            and with each other, and wandered to +-360 deg in simulated chair stands.
@@ -60,6 +69,7 @@ profiles:
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
     twist_prior_sd_rad: 0.35
+    joint_variance_scale: {ankle: 10.0, foot: 10.0}
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10
@@ -101,6 +111,7 @@ profiles:
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
     twist_prior_sd_rad: 0.35
+    joint_variance_scale: {ankle: 10.0, foot: 10.0}
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10
@@ -183,6 +194,7 @@ profiles:
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
     twist_prior_sd_rad: 0.35
+    joint_variance_scale: {ankle: 10.0, foot: 10.0}
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10

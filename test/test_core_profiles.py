@@ -129,3 +129,44 @@ def test_broken_yaml_is_one_clear_error(tmp_path):
     path.write_text("profiles: [unclosed\n")
     with pytest.raises(ProfileError, match=r"profiles.yaml: not valid YAML"):
         load_profiles(path)
+
+
+def test_joint_variance_scale_multiplies_r_per_kind_of_joint():
+    p = get_profile("2MS")
+    scale = dict(zip(CHAINS["lower"].joint_names, p.observation_scale(CHAINS["lower"])))
+    assert scale["ankle_left"] == scale["foot_right"] == 10.0
+    assert scale["knee_left"] == scale["hip_right"] == scale["spine_base"] == 1.0
+    assert (get_profile("8FUAG").observation_scale(CHAINS["lower"]) == 1.0).all()  # its R is already 1e-3
+    assert (p.observation_scale(CHAINS["upper"]) == 1.0).all()
+
+
+def test_a_huge_joint_variance_scale_is_the_same_as_not_tracking_the_joint():
+    import numpy as np
+
+    from kinect_ukf_ros.core.chain_filter import filter_chain
+    from kinect_ukf_ros.core.skeleton import JOINT_INDEX
+    from kinect_ukf_ros.core.synthetic import sinusoidal_recording
+
+    rec = sinusoidal_recording(3.0, seed=5, noise_m=0.01)
+    d = get_profile("30SCS").to_dict() | {"joint_variance_scale": {"foot": 1e12}}
+    big = filter_chain("lower", d, rec.times_s, rec.positions_m, rec.states, gating=False)
+    states = rec.states.copy()
+    states[:, [JOINT_INDEX["foot_left"], JOINT_INDEX["foot_right"]]] = 0
+    d["joint_variance_scale"] = {}
+    gone = filter_chain("lower", d, rec.times_s, rec.positions_m, states, gating=False)
+    # Every joint but the feet (whose own link lengths the two calibrations set differently).
+    others = [i for i, j in enumerate(CHAINS["lower"].joint_names) if not j.startswith("foot")]
+    a = np.stack([r.positions_m for r in big])[:, others]
+    b = np.stack([r.positions_m for r in gone])[:, others]
+    assert np.abs(a - b).max() < 1e-6
+
+
+@pytest.mark.parametrize("scale, message", [
+    ({"toe": 3.0}, "unknown joint kind 'toe'"),
+    ({"ankle": -1.0}, "joint_variance_scale.ankle must be a positive"),
+    ([1, 2], "joint_variance_scale must be a mapping"),
+])
+def test_bad_joint_variance_scales_are_named(scale, message):
+    d = copy.deepcopy(load_profiles()["2MS"]) | {"joint_variance_scale": scale}
+    with pytest.raises(ProfileError, match=message):
+        profile_from_dict("2MS", d)

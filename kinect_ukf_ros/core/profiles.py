@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -17,7 +17,7 @@ import numpy as np
 
 from .chains import CHAIN_NAMES, Chain
 from .errors import ProfileError
-from .skeleton import FRAME_RATE_HZ
+from .skeleton import FRAME_RATE_HZ, JOINT_NAMES
 
 #: The paper's four exercises (Appendix A.4).
 EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
@@ -34,6 +34,15 @@ CHAIN_GROUPS = {
 #: per frame (rad/frame, m/frame). This project's states are SI (rad/s, m/s), and the same
 #: filter in SI units has the velocity variances multiplied by (frames per second)^2.
 VELOCITY_UNITS = ("per_frame", "per_second")
+
+
+def joint_kind(joint: str) -> str:
+    """A joint's name without its side: ``ankle_left`` -> ``ankle``, ``spine_base`` -> ``spine_base``."""
+    return joint.rsplit("_", 1)[0] if joint.endswith(("_left", "_right")) else joint
+
+
+#: The joint kinds ``joint_variance_scale`` may name.
+JOINT_KINDS = tuple(dict.fromkeys(joint_kind(j) for j in JOINT_NAMES))
 
 SCALAR_KEYS = ("observation_variance_m2", "inferred_variance_scale", "reinit_after_s", "angle_prior_sd_rad",
                "pelvis_tilt_prior_sd_rad", "twist_prior_sd_rad", "gate_chi2")
@@ -132,6 +141,13 @@ class Profile:
         ``{chain: {key: per-frame variance}}``, as tabled.
     velocity_units : {'per_frame', 'per_second'}
         Units of the tabled velocity variances (see ``VELOCITY_UNITS``).
+    joint_variance_scale : dict
+        ``{joint kind: multiplier of R}`` (``ankle``, ``foot``, ...; kinds not named: 1).
+    gate_length_m : float
+        A link whose observed length is this far (m) from its calibrated length marks its
+        joints as outliers (``ChainFilter._length_outliers``).
+    gap_q_max_frames : int
+        Q is scaled by the frames elapsed up to this many (longer gaps use this many).
     """
 
     name: str
@@ -149,6 +165,14 @@ class Profile:
     variances: Mapping[str, Mapping[str, float]]
     description: str = ""
     velocity_units: str = "per_frame"
+    joint_variance_scale: Mapping[str, float] = field(default_factory=dict)
+    gate_length_m: float = 0.10
+    gap_q_max_frames: int = 2
+
+    def observation_scale(self, chain: Chain) -> np.ndarray:
+        """Per-joint multiplier of the observation variance, in ``chain.joint_names`` order (n_joints,):
+        ``joint_variance_scale[kind]`` for a joint of that kind (its name without the side), else 1."""
+        return np.array([float(self.joint_variance_scale.get(joint_kind(j), 1.0)) for j in chain.joint_names])
 
     def process_variance(self, chain: Chain) -> np.ndarray:
         """Diagonal of the per-frame process covariance Q for ``chain`` in SI state units
@@ -178,8 +202,12 @@ class Profile:
             "gate_chi2": self.gate_chi2,
             "divergence_frames": self.divergence_frames,
             "gate_max_frames": self.gate_max_frames,
+            "gate_length_m": self.gate_length_m,
+            "gap_q_max_frames": self.gap_q_max_frames,
             "velocity_units": self.velocity_units,
         }
+        if self.joint_variance_scale:
+            d["joint_variance_scale"] = dict(self.joint_variance_scale)
         for c in CHAIN_NAMES:
             d[c] = dict(self.variances[c])
         return d
@@ -210,11 +238,21 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
     if units not in VELOCITY_UNITS:
         raise ProfileError(f"profile {name!r}: velocity_units must be one of {VELOCITY_UNITS}, got {units!r}")
     ints = {}
-    for key, default in (("calibration_frames", 30), ("divergence_frames", 10), ("gate_max_frames", 5)):
+    for key, default in (("calibration_frames", 30), ("divergence_frames", 10), ("gate_max_frames", 5),
+                         ("gap_q_max_frames", 2)):
         v = d.get(key, default)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 1:
             raise ProfileError(f"profile {name!r}: {key} must be a positive integer, got {v!r}")
         ints[key] = int(v)
+    gate_length = _positive(name, "gate_length_m", d.get("gate_length_m", 0.10))
+    scale = d.get("joint_variance_scale", {}) or {}
+    if not isinstance(scale, Mapping):
+        raise ProfileError(f"profile {name!r}: joint_variance_scale must be a mapping of joint kind to a number")
+    unknown = sorted(set(map(str, scale)) - set(JOINT_KINDS))
+    if unknown:
+        raise ProfileError(f"profile {name!r}: joint_variance_scale: unknown joint kind {unknown[0]!r} "
+                           f"(expected one of {', '.join(JOINT_KINDS)})")
+    joint_scale = {str(k): _positive(name, f"joint_variance_scale.{k}", v) for k, v in scale.items()}
     variances: dict[str, dict[str, float]] = {}
     for chain_name in CHAIN_NAMES:
         block = d.get(chain_name)
@@ -235,9 +273,12 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
         calibration_frames=ints["calibration_frames"],
         divergence_frames=ints["divergence_frames"],
         gate_max_frames=ints["gate_max_frames"],
+        gap_q_max_frames=ints["gap_q_max_frames"],
+        gate_length_m=gate_length,
         variances=variances,
         description=str(d.get("description", "")),
         velocity_units=units,
+        joint_variance_scale=joint_scale,
         **scalars,
     )
 
