@@ -53,7 +53,10 @@ def test_gating_keeps_swaps_and_jumps_from_pulling_the_skeleton():
     knee = 1 << LOWER.joint_names.index("knee_left")
     foot = 1 << LOWER.joint_names.index("foot_right")
     assert with_gate[201].gated_mask & foot and with_gate[261].gated_mask & knee
-    assert with_gate[-1].gated_total >= 5 and with_gate[-1].swaps_total >= 10
+    # Every frame of the two jumps is flagged (gated, or down-weighted for breaking a link length).
+    assert all(with_gate[i].gated_mask & foot for i in range(200, 203))
+    assert all(with_gate[i].gated_mask & knee for i in range(260, 264))
+    assert with_gate[-1].gated_total >= 3 and with_gate[-1].swaps_total >= 10
 
 
 def test_clean_data_is_almost_never_gated():
@@ -145,3 +148,69 @@ def test_gating_decisions_are_the_same_in_both_paths(engine):
     masks = [r.gated_mask for r in res]
     ref = [r.gated_mask for r in filter_chain("lower", PROFILE, rec.times_s[:230], pos[:230], rec.states[:230])]
     assert masks == ref and any(masks)
+
+
+def test_a_swap_while_settling_is_undone_by_the_sides_alone():
+    # Frames 5-19 are still the settling window (no prediction to test against, no gate):
+    # the joints labelled left lie on the right of the hips, and that alone undoes the swap.
+    rec = sinusoidal_recording(4.0, seed=27, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
+    pos = swap_legs(rec.positions_m, slice(5, 20))
+    truth = rec.truth_positions_m["lower"]
+    res = filter_chain("lower", PROFILE, rec.times_s, pos, rec.states)
+    assert all(r.swapped for r in res[5:20]) and not any(r.swapped for r in res[20:])
+    assert errors(res, truth)[20:].max() < 0.05
+    free = ChainFilter("lower", PROFILE, gating=False)
+    out = []
+    for t, p, s in zip(rec.times_s, pos, rec.states):
+        out += free.push(t, p, s)
+    assert not any(r.swapped for r in out)  # the side test is part of gating: off with it
+
+
+def test_under_the_loose_2ms_profile_a_standing_swap_is_still_undone():
+    # 2MS predicts hip and knee angles so loosely that a 20 cm swap is within 2 sigma of the
+    # prediction; the sides (and the plain-distance test) still see it. Without it the filter
+    # followed the swap and, once it ended, "undid" the correct legs (simulated: 60 cm off).
+    rec = sinusoidal_recording(8.0, seed=28, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
+    pos = swap_legs(rec.positions_m, slice(100, 115))
+    truth = rec.truth_positions_m["lower"]
+    res = filter_chain("lower", "2MS", rec.times_s, pos, rec.states)
+    assert all(r.swapped for r in res[100:115]) and not any(r.swapped for r in res[115:])
+    assert errors(res, truth)[30:].max() < 0.06
+
+
+def test_a_jump_across_its_parent_link_blames_the_joint_not_the_limb_below():
+    # The 30 cm knee jump of faulty_recording stretches the knee-ankle link by more than
+    # gate_length_m and the hip-knee link by less: the knee, far from its prediction, is the
+    # one flagged; the ankle and foot (on their predictions) keep their weight.
+    rec, pos = faulty_recording()
+    res = filter_chain("lower", PROFILE, rec.times_s, pos, rec.states)
+    ankle = 1 << LOWER.joint_names.index("ankle_left")
+    knee = 1 << LOWER.joint_names.index("knee_left")
+    assert all(res[i].gated_mask & knee and not res[i].gated_mask & ankle for i in range(260, 264))
+
+
+def test_capping_q_over_gaps_keeps_2ms_on_track_through_dropped_bursts():
+    # A simulated 2-minute-step with bursts of 6 dropped frames every 25 (a quarter of the
+    # frames lost). With Q scaled by the whole gap, the 2MS sigma points lie radians apart
+    # after each burst, the unscented transform of the forward kinematics breaks down and
+    # the updates after the gaps land far off; capped at gap_q_max_frames (2) they do not.
+    from kinect_ukf_ros.core.profiles import get_profile
+    from kinect_ukf_ros.evaluation.corruption import CorruptionConfig
+    from kinect_ukf_ros.evaluation.simulate import simulate
+
+    sim = simulate("2MS", 12.0, 3, CorruptionConfig.default().without("inferred"))
+    obs = sim.observed
+    keep = np.ones(len(obs.times_s), bool)
+    for start in range(60, len(keep) - 20, 25):
+        keep[start:start + 6] = False
+    truth = sim.truth.positions_m[obs.frame_index][keep][:, LOWER.joint_indices]
+    args = (obs.times_s[keep], obs.positions_m[keep], obs.states[keep])
+
+    def rmse(profile):
+        e = errors(filter_chain("lower", profile, *args), truth)[30:]
+        return float(np.sqrt((e ** 2).mean()))
+
+    capped = rmse("2MS")
+    uncapped = rmse(get_profile("2MS").to_dict() | {"gap_q_max_frames": 1000})
+    assert get_profile("2MS").gap_q_max_frames == 2
+    assert capped < 0.8 * uncapped, (capped, uncapped)

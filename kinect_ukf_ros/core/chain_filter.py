@@ -12,9 +12,14 @@ Frame handling
   at once, so their results come out together. ``flush`` does the same for a recording
   shorter than the window.
 * Each frame: predict over the elapsed time ``dt`` (F with ``dt``; Q scaled by the
-  elapsed frame count ``k = max(1, round(dt * 30))``, the profile's tables being per
-  frame), then update with the usable joints: tracked joints with variance
-  ``observation_variance_m2``, inferred ones with that times
+  elapsed frame count ``k = round(dt * 30)``, the profile's tables being per frame, with
+  k at most the profile's ``gap_q_max_frames``, 2: over a longer gap a loose profile's
+  sigma points lie radians apart, the unscented transform of the forward kinematics no
+  longer represents the prediction and the update threw the legs 50-90 cm off on clean
+  frames after a dropped burst; capped, the simulated 2MS under faults went from 41 to
+  32 mm RMSE), then update with the usable joints: tracked joints with variance
+  ``observation_variance_m2`` (times the profile's ``joint_variance_scale`` for the
+  joint's kind: ankles and feet 10 in 2MS, 30SCS, US), inferred ones with that times
   ``inferred_variance_scale``, not-tracked (or non-finite) joints left out, so the
   observation vector shrinks. A frame with no usable joint of the chain is predict-only.
 * A frame whose stamp is not after the previous one is dropped and counted.
@@ -37,7 +42,15 @@ and catch non-anatomical postures):
   in a row passes again (outliers, jumps and occlusion glitches last a few frames; a
   limb moving faster than the profile expects keeps failing, and must be followed).
 * Left/right swaps of the distal limb joints (knees, ankles, feet; elbows, wrists) are
-  undone when the exchanged observation fits the prediction far better (``swapped``).
+  undone (``swapped``) when the joints labelled left lie on the right of the observed
+  hips (legs; observations only, so also while settling), or when the exchanged
+  observation fits the prediction far better (``_unswap``).
+* Link lengths: a joint whose observed links break their calibrated lengths by more than
+  ``gate_length_m`` (an outlier, or the top of a limb that jumped as a whole;
+  ``_length_outliers``) has its observation variance multiplied by 100 for that frame:
+  it still anchors the limb (refusing it outright let the constant-velocity prediction of
+  a fast knee raise run away), but cannot pull it. Flagged in ``gated_mask`` with the
+  gated joints, counted in ``downweighted``, not in ``n_gated``.
 * Divergence: ``divergence_frames`` consecutive frames in which half or more of the
   usable joints were gated, or the NIS exceeded 10x its degrees of freedom, re-initialise
   the chain at the current observation: generic posture at the observed root, lengths
@@ -95,8 +108,9 @@ class StepResult:
         Cumulative counts since the last reset.
     profile : str
     gated_mask : int
-        Joints left out of this frame's update by the innovation gate: bit i is
-        ``Chain.joint_names[i]``. ``n_gated`` counts them; ``gated_total`` since the reset.
+        Joints not trusted this frame: left out by the innovation gate, or down-weighted
+        for breaking their link lengths; bit i is ``Chain.joint_names[i]``. ``n_gated``
+        counts the gated ones; ``gated_total`` since the reset.
     clipped_total : int
         DOF values clipped into their anatomical range since the reset.
     divergences : int
@@ -142,6 +156,18 @@ class _Counters:
     divergences: int = 0
     bad_run: int = 0
     swaps: int = 0
+    downweighted: int = 0
+
+
+#: The plain-distance swap test acts only on joints this far (m, RMS) from their prediction.
+SWAP_MIN_OFFSET_M = 0.08
+#: The side test: summed over the leg pairs, how far (m) the joints labelled left must lie to
+#: the right of those labelled right (or to their left) to decide alone. Legs hip-width apart
+#: give about +0.5 m; swapped, -0.5 m.
+SIDE_MARGIN_M = 0.15
+LEG_KINDS = ("knee", "ankle", "foot")
+#: Observation variance multiplier of a joint that breaks its calibrated link lengths.
+LENGTH_OUTLIER_R_SCALE = 100.0
 
 
 class ChainFilter:
@@ -170,7 +196,8 @@ class ChainFilter:
         names = self.chain.joint_names
         self._swap_pairs = [(names.index(f"{j}_left"), names.index(f"{j}_right"))
                             for j in ("knee", "ankle", "foot", "elbow", "wrist") if f"{j}_left" in names]
-        self._swap_rows: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # per usable-joint mask
+        self._swap_rows: dict[bytes, tuple] = {}  # per usable-joint mask
+        self._hips = (names.index("hip_left"), names.index("hip_right")) if "hip_left" in names else None
         if limits is True:
             limits = load_limits()
         self._bounds = chain_bounds(self.chain, limits) if limits else None
@@ -241,8 +268,9 @@ class ChainFilter:
     def _set_noise(self) -> None:
         self._q = self.profile.process_variance(self.chain)
         self._Q1 = np.diag(self._q)
-        self._r_tracked = self.profile.observation_variance_m2
-        self._r_inferred = self.profile.observation_variance_m2 * self.profile.inferred_variance_scale
+        scale = self.profile.observation_scale(self.chain)
+        self._r_tracked = self.profile.observation_variance_m2 * scale
+        self._r_inferred = self._r_tracked * self.profile.inferred_variance_scale
         # The neutral-posture prior: every angle but the root's heading (free: a person may
         # face any way); tighter on the DOFs the joint positions barely see: the pelvis tilt
         # (the hips lie almost on its axis, so hip flexion would absorb it) and the twists
@@ -334,7 +362,10 @@ class ChainFilter:
             self._reinit(time_s, positions_m, states)
         self._last_time = time_s
 
-        k = max(1, int(round(dt / FRAME_PERIOD_S)))
+        # Q grows with the frames elapsed, up to gap_q_max_frames: beyond that the sigma points
+        # of a loose profile lie radians apart and the unscented transform of the forward
+        # kinematics no longer represents the prediction (module docstring).
+        k = min(max(1, int(round(dt / FRAME_PERIOD_S))), self.profile.gap_q_max_frames)
         self.ukf.predict(self._transition(dt), self._Q1 * k)
         nis, gated_mask, n_gated, diverged = 0.0, 0, 0, False
         self._swapped = False
@@ -369,7 +400,7 @@ class ChainFilter:
         # generic posture, not a prediction.
         gate = self.gating and self._updates_since_init >= self.calibration_frames
         self._updates_since_init += 1
-        r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred, self._r_tracked)
+        r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred[mask], self._r_tracked[mask])
         n_obs = int(mask.sum())
         m = 3 * n_obs
         # The joint positions through the UKF; the neutral-posture pseudo-observation of the
@@ -392,6 +423,7 @@ class ChainFilter:
             predicted = self.ukf.predict_observation(R, hx)
             gated = np.zeros(n_obs, bool)
             swapped = False
+            off_mask = 0  # joints down-weighted for breaking their link lengths (flagged with the gated ones)
             if gate:
                 _, zp, S = predicted
                 idx = np.arange(m).reshape(n_obs, 3)
@@ -401,6 +433,16 @@ class ChainFilter:
                 y = zj - zpj
                 d2 = np.einsum("ji,jik,jk->j", y, info, y)
                 z, d2, swapped = self._unswap(zj, zpj, info, d2, mask)
+                # Joints that break the calibrated link lengths count for little (_length_outliers).
+                off = self._length_outliers(z.reshape(n_obs, 3), d2, mask)
+                if off.any():
+                    self.counters.downweighted += int(off.sum())
+                    for i in np.flatnonzero(mask)[off]:
+                        off_mask |= 1 << int(i)
+                    extra = np.repeat(np.where(off, r * (LENGTH_OUTLIER_R_SCALE - 1.0), 0.0), 3)
+                    R = R + np.diag(extra)
+                    h, zp, S = predicted
+                    predicted = (h, zp, S + np.diag(np.concatenate([extra, np.zeros(len(S) - m)])))
                 # The gate is relative to each joint's recent typical distance: where the
                 # profile under-predicts real motion (arms swinging under a tight upper-body
                 # table), every frame is "far" and only a jump beyond that is an outlier.
@@ -414,7 +456,10 @@ class ChainFilter:
                 ok = ~gated & np.isfinite(d2)
                 level[ok] += (np.minimum(d2[ok], 1e6) - level[ok]) / 15.0  # ~0.5 s memory
                 self._d2_level[mask] = level
-            gated_mask, n_gated = 0, int(gated.sum())
+            elif self.gating:
+                # Settling: no prediction to test against yet, but the sides still tell a swap.
+                z, _, swapped = self._unswap(z.reshape(n_obs, 3), None, None, None, mask)
+            gated_mask, n_gated = off_mask, int(gated.sum())
             self._swapped = swapped
             if n_gated:
                 used = np.flatnonzero(mask)
@@ -437,39 +482,118 @@ class ChainFilter:
             return 0.0, 0, gated_mask, n_gated
         return nis, n_obs, gated_mask, n_gated
 
-    def _unswap(self, zj: np.ndarray, zpj: np.ndarray, info: np.ndarray, d2: np.ndarray, mask: np.ndarray):
+    def _unswap(self, zj: np.ndarray, zpj: np.ndarray | None, info: np.ndarray | None, d2: np.ndarray | None,
+                mask: np.ndarray):
         """Undo a left/right swap of the limbs' distal joints (the Kinect's classic error).
 
-        When the paired joints (knees, ankles, feet; elbows, wrists) fit the prediction far
-        better exchanged (their summed squared Mahalanobis distance below a quarter of the
-        unexchanged one), the observation is exchanged back. Tested on every frame: under a
-        loose profile a swapped leg can pass the gate joint by joint and still fit far better
-        exchanged (testing only when a paired joint failed the gate raised the 2MS p99 error
-        under faults from 138 to 182 mm).
+        Two tests, on every frame:
+
+        * **Sides** (legs, observations only): in the frame of the observed hips, the joints
+          labelled left (knee, ankle, foot) should lie to the left of those labelled right.
+          When they lie to the right, by more than ``SIDE_MARGIN_M`` summed over the pairs,
+          the labels are exchanged back; when they lie clearly to the left, no prediction can
+          exchange them. This needs no prediction, so it also holds while the filter is still
+          settling, and it cannot lock in a swap the filter followed (a swap the prediction
+          test missed, once it ended, fits the prediction "better exchanged").
+        * **Prediction** (all pairs, when ``zpj`` is given): the paired joints fit the
+          prediction far better exchanged: their summed squared Mahalanobis distance below a
+          quarter of the unexchanged one, or the same in plain distances for joints more than
+          ``SWAP_MIN_OFFSET_M`` (RMS) off their own prediction (under a loose profile the
+          predicted covariance is so wide that a 25 cm swap is within 2 sigma, while the
+          exchanged legs still fit ten times better). Arms are judged by this test only:
+          crossed arms are a posture (the chair stand's).
 
         ``zj``, ``zpj``: observed and predicted positions (n_obs, 3); ``info``: inverses of
-        their innovation covariance blocks (n_obs, 3, 3). Returns ``(z (3 n_obs,), d2, swapped)``.
+        their innovation covariance blocks (n_obs, 3, 3); ``d2``: their distances (n_obs,).
+        Returns ``(z (3 n_obs,), d2, swapped)``.
         """
         pairs = self._swap_rows.get(mask.tobytes())
         if pairs is None:
             used = np.cumsum(mask) - 1  # chain joint index -> row in the observation
             ok = [(used[a], used[b]) for a, b in self._swap_pairs if mask[a] and mask[b]]
-            pairs = (np.array([p for p, _ in ok], int), np.array([q for _, q in ok], int))
+            legs = [k for k, (a, _) in enumerate(p for p in self._swap_pairs if mask[p[0]] and mask[p[1]])
+                    if self.chain.joint_names[a].rsplit("_", 1)[0] in LEG_KINDS]
+            hips = (used[self._hips[0]], used[self._hips[1]]) if self._hips and mask[list(self._hips)].all() else None
+            pairs = (np.array([p for p, _ in ok], int), np.array([q for _, q in ok], int),
+                     np.array(legs, int), hips)
             self._swap_rows[mask.tobytes()] = pairs
-        ra, rb = pairs
+        ra, rb, legs, hips = pairs
         if not ra.size:
             return zj.ravel(), d2, False
+        side = 0.0
+        if hips is not None and legs.size:
+            lateral = zj[hips[0]] - zj[hips[1]]  # right hip -> left hip
+            norm = np.linalg.norm(lateral)
+            if norm > 0:
+                side = float(np.sum((zj[ra[legs]] - zj[rb[legs]]) @ (lateral / norm)))
         rows = np.concatenate([ra, rb])
-        exchanged = np.concatenate([zj[rb], zj[ra]]) - zpj[rows]
-        d2s_rows = np.einsum("ji,jik,jk->j", exchanged, info[rows], exchanged)
-        if d2s_rows.sum() < 0.25 * d2[rows].sum():
-            self.counters.swaps += 1
-            zs = zj.copy()
-            zs[ra], zs[rb] = zj[rb], zj[ra]
+        d2s_rows = None
+        if side < -SIDE_MARGIN_M:
+            swap = True
+        elif zpj is None or side > SIDE_MARGIN_M:
+            swap = False
+        else:
+            exchanged = np.concatenate([zj[rb], zj[ra]]) - zpj[rows]
+            d2s_rows = np.einsum("ji,jik,jk->j", exchanged, info[rows], exchanged)
+            swap = d2s_rows.sum() < 0.25 * d2[rows].sum()
+            if not swap:
+                un = zj[rows] - zpj[rows]
+                e_ex, e_un = np.einsum("ij,ij->", exchanged, exchanged), np.einsum("ij,ij->", un, un)
+                swap = e_ex < 0.25 * e_un and e_un > len(rows) * SWAP_MIN_OFFSET_M ** 2
+        if not swap:
+            return zj.ravel(), d2, False
+        self.counters.swaps += 1
+        zs = zj.copy()
+        zs[ra], zs[rb] = zj[rb], zj[ra]
+        if d2 is not None:
+            if d2s_rows is None:
+                exchanged = zs[rows] - zpj[rows]
+                d2s_rows = np.einsum("ji,jik,jk->j", exchanged, info[rows], exchanged)
             d2 = d2.copy()
             d2[rows] = d2s_rows
-            return zs.ravel(), d2, True
-        return zj.ravel(), d2, False
+        return zs.ravel(), d2, True
+
+    def _length_outliers(self, zj: np.ndarray, d2: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Joints (rows of ``zj``, the usable joints) whose observed links break their
+        calibrated lengths by more than the profile's ``gate_length_m``.
+
+        A link is broken when both its ends are observed and their distance differs from the
+        link's length in the state by more than ``gate_length_m``. A joint all of whose
+        observed links (at least two) are broken is a point outlier. A broken link not
+        explained by a point outlier at one of its ends is blamed on the end farther from its
+        prediction (``d2``, the joints' squared Mahalanobis distances): the parent joint alone
+        (it moved off across its parent link, which kept its length), or every observed joint
+        below the link (the limb below it moved off as a whole: an occlusion jump).
+        """
+        chain = self.chain
+        tol = self.profile.gate_length_m
+        used = np.flatnonzero(mask)
+        row = np.full(chain.n_obs, -1)
+        row[used] = np.arange(len(used))
+        pa, ch = chain.link_parent_obs, chain.link_child_obs
+        both = mask[pa] & mask[ch]
+        out = np.zeros(len(used), bool)
+        if not both.any():
+            return out
+        lengths = self.ukf.x[chain.length_idx]
+        dist = np.linalg.norm(zj[row[ch[both]]] - zj[row[pa[both]]], axis=1)
+        broken = np.zeros(len(chain.links), bool)
+        broken[both] = ~(np.abs(dist - lengths[both]) <= tol)  # NaN: broken
+        if not broken.any():
+            return out
+        n_links = np.bincount(pa[both], minlength=chain.n_obs) + np.bincount(ch[both], minlength=chain.n_obs)
+        n_broken = (np.bincount(pa[broken], minlength=chain.n_obs)
+                    + np.bincount(ch[broken], minlength=chain.n_obs))
+        point = (n_links >= 2) & (n_broken == n_links)
+        for li in np.flatnonzero(broken):
+            if point[pa[li]] or point[ch[li]]:
+                continue
+            if d2[row[pa[li]]] > d2[row[ch[li]]]:
+                out[row[pa[li]]] = True
+            else:
+                out[row[(chain.path[:, li] > 0) & mask]] = True
+        out[row[point & mask]] = True
+        return out
 
     def _restore(self, x: np.ndarray, P: np.ndarray) -> None:
         if self.engine == "fast":
