@@ -47,10 +47,12 @@ and catch non-anatomical postures):
   observation fits the prediction far better (``_unswap``).
 * Link lengths: a joint whose observed links break their calibrated lengths by more than
   ``gate_length_m`` (an outlier, or the top of a limb that jumped as a whole;
-  ``_length_outliers``) has its observation variance multiplied by 100 for that frame:
-  it still anchors the limb (refusing it outright let the constant-velocity prediction of
-  a fast knee raise run away), but cannot pull it. Flagged in ``gated_mask`` with the
-  gated joints, counted in ``downweighted``, not in ``n_gated``.
+  ``_length_outliers``) gets an observation variance of at least the square of that
+  length error for the frame: it still anchors the limb (refusing it outright let the
+  constant-velocity prediction of a fast knee raise run away), but a 25 cm jump counts as
+  a 25 cm SD observation. Flagged in ``gated_mask`` with the gated joints, counted in
+  ``downweighted``, not in ``n_gated``. (A fixed 100x made clean 8FUAG, whose seated
+  calibration leaves the standing legs' lengths 2-3 cm off, 7 % worse; this costs 1.4 %.)
 * Divergence: ``divergence_frames`` consecutive frames in which half or more of the
   usable joints were gated, or the NIS exceeded 10x its degrees of freedom, re-initialise
   the chain at the current observation: generic posture at the observed root, lengths
@@ -166,8 +168,6 @@ SWAP_MIN_OFFSET_M = 0.08
 #: give about +0.5 m; swapped, -0.5 m.
 SIDE_MARGIN_M = 0.15
 LEG_KINDS = ("knee", "ankle", "foot")
-#: Observation variance multiplier of a joint that breaks its calibrated link lengths.
-LENGTH_OUTLIER_R_SCALE = 100.0
 
 
 class ChainFilter:
@@ -434,12 +434,15 @@ class ChainFilter:
                 d2 = np.einsum("ji,jik,jk->j", y, info, y)
                 z, d2, swapped = self._unswap(zj, zpj, info, d2, mask)
                 # Joints that break the calibrated link lengths count for little (_length_outliers).
-                off = self._length_outliers(z.reshape(n_obs, 3), d2, mask)
+                off_by = self._length_outliers(z.reshape(n_obs, 3), d2, mask)
+                off = off_by > 0
                 if off.any():
                     self.counters.downweighted += int(off.sum())
                     for i in np.flatnonzero(mask)[off]:
                         off_mask |= 1 << int(i)
-                    extra = np.repeat(np.where(off, r * (LENGTH_OUTLIER_R_SCALE - 1.0), 0.0), 3)
+                    # Its variance becomes at least the square of its length error: a 25 cm
+                    # jump counts as a 25 cm SD observation, an 11 cm stretch as 11 cm.
+                    extra = np.repeat(np.maximum(np.minimum(off_by, 1e3) ** 2 - r, 0.0), 3)
                     R = R + np.diag(extra)
                     h, zp, S = predicted
                     predicted = (h, zp, S + np.diag(np.concatenate([extra, np.zeros(len(S) - m)])))
@@ -554,8 +557,8 @@ class ChainFilter:
         return zs.ravel(), d2, True
 
     def _length_outliers(self, zj: np.ndarray, d2: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """Joints (rows of ``zj``, the usable joints) whose observed links break their
-        calibrated lengths by more than the profile's ``gate_length_m``.
+        """How far (m) each usable joint (rows of ``zj``) breaks the calibrated link lengths,
+        0 for joints that do not break them by more than the profile's ``gate_length_m``.
 
         A link is broken when both its ends are observed and their distance differs from the
         link's length in the state by more than ``gate_length_m``. A joint all of whose
@@ -563,7 +566,8 @@ class ChainFilter:
         explained by a point outlier at one of its ends is blamed on the end farther from its
         prediction (``d2``, the joints' squared Mahalanobis distances): the parent joint alone
         (it moved off across its parent link, which kept its length), or every observed joint
-        below the link (the limb below it moved off as a whole: an occlusion jump).
+        below the link (the limb below it moved off as a whole: an occlusion jump). A blamed
+        joint gets the largest length error it is blamed for.
         """
         chain = self.chain
         tol = self.profile.gate_length_m
@@ -572,13 +576,14 @@ class ChainFilter:
         row[used] = np.arange(len(used))
         pa, ch = chain.link_parent_obs, chain.link_child_obs
         both = mask[pa] & mask[ch]
-        out = np.zeros(len(used), bool)
+        out = np.zeros(len(used))
         if not both.any():
             return out
         lengths = self.ukf.x[chain.length_idx]
-        dist = np.linalg.norm(zj[row[ch[both]]] - zj[row[pa[both]]], axis=1)
-        broken = np.zeros(len(chain.links), bool)
-        broken[both] = ~(np.abs(dist - lengths[both]) <= tol)  # NaN: broken
+        err = np.zeros(len(chain.links))
+        err[both] = np.abs(np.linalg.norm(zj[row[ch[both]]] - zj[row[pa[both]]], axis=1) - lengths[both])
+        err[both & ~np.isfinite(err)] = np.inf
+        broken = both & ~(err <= tol)
         if not broken.any():
             return out
         n_links = np.bincount(pa[both], minlength=chain.n_obs) + np.bincount(ch[both], minlength=chain.n_obs)
@@ -587,12 +592,12 @@ class ChainFilter:
         point = (n_links >= 2) & (n_broken == n_links)
         for li in np.flatnonzero(broken):
             if point[pa[li]] or point[ch[li]]:
-                continue
-            if d2[row[pa[li]]] > d2[row[ch[li]]]:
-                out[row[pa[li]]] = True
+                rows = [row[j] for j in (pa[li], ch[li]) if point[j]]
+            elif d2[row[pa[li]]] > d2[row[ch[li]]]:
+                rows = [row[pa[li]]]
             else:
-                out[row[(chain.path[:, li] > 0) & mask]] = True
-        out[row[point & mask]] = True
+                rows = row[(chain.path[:, li] > 0) & mask]
+            out[rows] = np.maximum(out[rows], err[li])
         return out
 
     def _restore(self, x: np.ndarray, P: np.ndarray) -> None:
