@@ -44,6 +44,14 @@
 #                            on the pelvis's flexion axis, so the lower chain's joints barely see its tilt,
 #                            and hip flexion absorbed it (simulated chair stand: pelvis -47 deg for a true
 #                            -7, hip flexion 36 deg for a true 81, the leg positions right all along).
+#   gate_length_m            (optional, default 0.10) a joint whose observed links differ from their calibrated
+#                            lengths by more than this (m) is an outlier whatever the covariance says: its
+#                            observation variance becomes at least its length error squared for that frame
+#                            (Kinect v2 leg links breathe by 20-29 mm SD, 90th percentile about 40 mm).
+#   gap_q_max_frames         (optional, default 2) over a timestamp gap of k frames Q is scaled by min(k, this):
+#                            beyond it a loose profile's sigma points lie radians apart and the unscented
+#                            transform of the forward kinematics breaks down (simulated 2MS with dropped
+#                            bursts: legs thrown 50-90 cm off on clean frames; capped: RMSE 41 -> 32 mm).
 #   joint_variance_scale     per kind of joint (hip, knee, ankle, foot, elbow, wrist, ...; the joint name
 #                            without its side), a multiplier of observation_variance_m2; kinds not named
 #                            keep 1. The paper's R is one value for every joint; the Kinect's ankles and feet

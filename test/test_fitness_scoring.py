@@ -85,11 +85,11 @@ def step_samples(lifts, n_s=20.0):
 
 
 def test_two_minute_step_counts_knee_raises_reaching_the_midway_target():
-    # thigh + shank 0.84 m -> H = 1.711 m; floor = -0.74 - 0.039 H; crest = floor + 0.595 H;
-    # target = (knee + crest) / 2
+    # thigh + shank 0.84 m -> H = 1.711 m; crest = hip + (0.595 - 0.530) H; patella = hip - thigh
+    # (= the standing knee, -0.34); target = (patella + crest) / 2
     h = 0.84 / 0.491
-    crest = -0.74 - 0.039 * h + 0.595 * h
-    target = 0.5 * (-0.34 + crest)
+    crest = 0.08 + 0.065 * h
+    target = 0.5 * (0.08 - 0.42 + crest)
     need = target - (-0.34)
     lifts = []
     for k in range(12):
@@ -104,7 +104,8 @@ def test_two_minute_step_counts_knee_raises_reaching_the_midway_target():
     np.testing.assert_allclose([r["time_s"] for r in right], [2.0 + 1.2 * k + 0.425 for k in (0, 2, 6, 8, 10)],
                                atol=0.04)
     for r in right:
-        assert r["peak_height_above_target_m"] == pytest.approx(0.05, abs=0.01)  # parabola over a flat top
+        # the highest 3-frame mean of a raise with a 0.05 s flat top: its height, to 2 mm
+        assert r["peak_height_above_target_m"] == pytest.approx(0.05, abs=0.002)
 
 
 def test_unipedal_stance_times_the_foot_off_the_ground_and_caps_at_30_s():
@@ -249,3 +250,17 @@ def test_fault_injected_recordings_never_crash_and_lower_confidence(short_cases,
     nan_pos = np.full_like(o.positions_m[:40], np.nan)
     empty = score_raw(ex, o.times_s[:40], nan_pos, np.zeros_like(o.states[:40]))
     assert empty.confidence == 0.0
+
+
+def test_a_scorer_holds_at_most_max_span_and_ignores_the_rest():
+    # A live scorer left running must not grow without bound: after MAX_SPAN_S of input it
+    # keeps its (long finished) result and counts the frames it ignored.
+    scorer = make_scorer("30SCS")
+    scorer.MAX_SPAN_S = 40.0
+    samples = chair_stand_samples([(2.0, 1.0, 0.5, 1.0)], n_s=60.0)
+    scorer.push_many(samples)
+    assert len(scorer.t) == sum(s.time_s <= 40.0 for s in samples)
+    score = scorer.score()
+    assert score.count == 1 and score.details["frames_ignored_after_max_span"] == len(samples) - len(scorer.t)
+    scorer.reset()
+    assert scorer.n_ignored == 0 and not scorer.t

@@ -159,7 +159,14 @@ class TwoMinuteStep(Motion):
 
     Cadence 1.6-2.0 steps/s (younger) or 1.0-1.4 steps/s (elderly); each knee raise
     lifts the thigh to 76-90 degrees (the SFT target height, midway between patella and
-    iliac crest, needs about 73 degrees), some elderly raises fall short (58-68 deg).
+    iliac crest, needs about 67 degrees; these raises pass it by 5 cm or more), some raises
+    fall short: 50-62 degrees, 3 to 12 cm below the target (15 % of the elderly's raises,
+    3 % of the others'). No raise ends within 3 cm of the target, so the true count is well
+    defined: a tester judging a knee against a tape mark on the wall is not finer than
+    that, and no Kinect-based measure is either (the knee's own error is 1-2 cm). Raises
+    that graze the target are what the scorer's lower confidence is for (docs/fitness.md).
+    The short raises were first drawn from 58-68 degrees, up to 1 cm on either side of the
+    target, and the true count then hung on raises no measure can judge.
     """
 
     exercise = "2MS"
@@ -175,7 +182,7 @@ class TwoMinuteStep(Motion):
         while t + period < self.duration_s + period:
             p = period * rng.uniform(0.93, 1.07)
             short = rng.random() < short_p
-            thigh = np.radians(rng.uniform(58, 68) if short else rng.uniform(76, 90) * (0.97 if self.old else 1.0))
+            thigh = np.radians(rng.uniform(50, 62) if short else rng.uniform(76, 90) * (0.97 if self.old else 1.0))
             up, hold, down = 0.42 * p, 0.06 * p, 0.42 * p
             self.lifts.append((side, t, up, hold, down, thigh, -np.radians(rng.uniform(5, 15))))
             side = "left" if side == "right" else "right"

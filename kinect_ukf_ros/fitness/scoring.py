@@ -36,17 +36,21 @@ Per test (thresholds are constants of each class)
   baseline. The stand's time is the end of its rise; the test window starts at the start
   of the first rise and lasts 30 s; a stand counts if its time is within the window.
 * **2MS** (:class:`TwoMinuteStepScorer`): the target height of each knee is midway
-  between its standing height (the patella, taken at the knee joint) and the iliac
-  crest. The crest is estimated from the calibrated leg lengths: body height
-  ``H = (thigh + shank) / 0.491`` (Drillis and Contini's ratios via Winter 2009: thigh
-  0.245 H, shank 0.246 H), floor = standing ankle height - 0.039 H (ankle height), crest =
-  floor + 0.595 H (iliac crest height, anthropometric assumption). Each knee raise (the
-  knee above halfway from standing to target, until it is back below) has its peak
-  height read as the vertex of a parabola fitted to the 0.15 s either side of its highest
-  frame (the highest frame alone is biased up by the noise); it is a step when that peak
-  reaches the target. The
-  window: 120 s from the first knee lift (a quarter of the way to target). ``count`` is
-  the right knee (the SFT's score); the left is in ``details``.
+  between its patella and the iliac crest, both estimated from the standing baseline and
+  the calibrated leg lengths: the patella at the knee of the straight leg (the standing
+  hip height minus the thigh length: the measured knee height carries the links'
+  breathing), the crest ``(0.595 - 0.530) H`` above the standing hip (iliac crest 0.595 H,
+  an anthropometric assumption; hip joint, the greater trochanter, 0.530 H, Winter 2009),
+  with body height ``H = (thigh + shank) / 0.491`` (Drillis and Contini's ratios via
+  Winter: thigh 0.245 H, shank 0.246 H). Measured from the hip, the target barely depends
+  on H (0.13 m per m of leg-length error; from the floor it was 1.2), which brought its
+  error on simulated recordings from 0.9 to 0.4 cm SD. Each knee raise (the knee above
+  halfway from standing to target, until it is back below) has its peak height read as the
+  highest 3-frame centred mean within 0.15 s of its highest frame (the highest frame alone
+  is biased up by the noise; the parabola used before overshot the flat top of a raise by
+  1.2-1.4 cm); it is a step when that peak reaches the target. The window: 120 s from the
+  first knee lift (a quarter of the way to target). ``count`` is the right knee (the SFT's
+  score); the left is in ``details``.
 * **8FUAG** (:class:`UpAndGoScorer`): a trial starts when the mean knee flexion passes
   halfway from the seated baseline towards standing and ends when the person has been
   seated (knee past 80 % back to the seated baseline) for 0.5 s; the turn is the instant
@@ -225,6 +229,12 @@ class FitnessScorer:
     """
 
     exercise = ""
+    #: A scorer keeps at most this much of the input (s from its first frame) and ignores
+    #: later frames: every test is over well within it (the longest, 2MS, takes 2 minutes
+    #: from the first lift), and a live scorer left running must not grow without bound
+    #: (about 17 MB an hour before; now at most ~3 MB). ``~/reset`` or an exercise change on
+    #: the merger starts a new test.
+    MAX_SPAN_S = 600.0
 
     def __init__(self) -> None:
         self.reset()
@@ -237,11 +247,15 @@ class FitnessScorer:
         self.baseline: dict | None = None
         self._baseline_buf: list[Sample] = []
         self.n_frames = 0
+        self.n_ignored = 0  # frames after MAX_SPAN_S
 
     # -- feeding -------------------------------------------------------------------------
     def push(self, sample: Sample) -> None:
         """Feed one frame (times increasing; an earlier or repeated time is ignored)."""
         if self.t and not sample.time_s > self.t[-1]:
+            return
+        if self.t_first is not None and sample.time_s - self.t_first > self.MAX_SPAN_S:
+            self.n_ignored += 1
             return
         self.n_frames += 1
         self.t.append(sample.time_s)
@@ -282,7 +296,7 @@ class FitnessScorer:
             "shank_length_m": med(b.shank_length_m for b in buf),
         }
         needed = list(base["knee_flexion_rad"].values()) + [base["thigh_length_m"], base["shank_length_m"]] + [
-            base["height_m"].get(j, float("nan")) for j in ("knee_left", "knee_right", "ankle_left", "ankle_right")]
+            base["height_m"].get(j, float("nan")) for j in ("hip_left", "hip_right", "knee_left", "knee_right", "ankle_left", "ankle_right")]
         if not all(np.isfinite(needed)):
             return None  # keep collecting until the legs have been seen
         return base
@@ -311,7 +325,10 @@ class FitnessScorer:
         return float(min(1.0, total / expected))
 
     def _base_score(self, **kw) -> Score:
-        return Score(exercise=self.exercise, **kw)
+        score = Score(exercise=self.exercise, **kw)
+        if self.n_ignored:
+            score.details["frames_ignored_after_max_span"] = self.n_ignored
+        return score
 
 
 def _mean_knee(sample: Sample) -> float:
@@ -437,6 +454,7 @@ class ChairStandScorer(FitnessScorer):
 #: Body-height fractions (Drillis and Contini via Winter 2009; iliac crest: assumption).
 THIGH_PLUS_SHANK_H = 0.245 + 0.246
 ANKLE_HEIGHT_H = 0.039
+HIP_HEIGHT_H = 0.530
 ILIAC_CREST_H = 0.595
 
 
@@ -465,12 +483,12 @@ class TwoMinuteStepScorer(FitnessScorer):
     def _on_baseline(self) -> None:
         b = self.baseline
         h = (b["thigh_length_m"] + b["shank_length_m"]) / THIGH_PLUS_SHANK_H
-        floor = 0.5 * (b["height_m"]["ankle_left"] + b["height_m"]["ankle_right"]) - ANKLE_HEIGHT_H * h
-        crest = floor + ILIAC_CREST_H * h
+        hip = {s: b["height_m"][f"hip_{s}"] for s in SIDES}
+        crest = {s: hip[s] + (ILIAC_CREST_H - HIP_HEIGHT_H) * h for s in SIDES}
         self.body_height_m = h
-        self.crest_m = crest
-        self.patella_m = {s: b["height_m"][f"knee_{s}"] for s in SIDES}
-        self.target_m = {s: 0.5 * (self.patella_m[s] + crest) for s in SIDES}
+        self.crest_m = 0.5 * (crest["left"] + crest["right"])
+        self.patella_m = {s: hip[s] - b["thigh_length_m"] for s in SIDES}
+        self.target_m = {s: 0.5 * (self.patella_m[s] + crest[s]) for s in SIDES}
         self.rearm_m = {s: self.patella_m[s] + 0.5 * (self.target_m[s] - self.patella_m[s]) for s in SIDES}
         self.lift_m = {s: self.patella_m[s] + 0.25 * (self.target_m[s] - self.patella_m[s]) for s in SIDES}
         self.state = "standing"
@@ -503,20 +521,18 @@ class TwoMinuteStepScorer(FitnessScorer):
                     self.side_state[s] = "down"
 
     def _peak(self, side: str, i_peak: int) -> tuple[float, float]:
-        """Peak time (s) and height (m) of an excursion: vertex of a parabola fitted to the
-        knee height within PEAK_FIT_S of its highest frame (the highest frame itself, biased
-        up by the noise, when the fit is not a cap)."""
+        """Peak time (s) and height (m) of an excursion: the highest 3-frame centred mean of
+        the knee height within PEAK_FIT_S of its highest frame (the highest frame alone is
+        biased up by the noise; a parabola through the flat top of a raise overshoots it)."""
         t, y = self.t, self.ky[side].x
-        i0 = bisect.bisect_left(t, t[i_peak] - self.PEAK_FIT_S)
-        i1 = bisect.bisect_right(t, t[i_peak] + self.PEAK_FIT_S)
-        tt, yy = np.asarray(t[i0:i1]) - t[i_peak], np.asarray(y[i0:i1])
-        if len(tt) >= 5:
-            a, b, c = np.polyfit(tt, yy, 2)
-            if a < 0:
-                tv = -b / (2 * a)
-                if abs(tv) <= self.PEAK_FIT_S:
-                    return t[i_peak] + tv, c - b * b / (4 * a)
-        return t[i_peak], y[i_peak]
+        i0 = max(1, bisect.bisect_left(t, t[i_peak] - self.PEAK_FIT_S))
+        i1 = min(len(t) - 1, bisect.bisect_right(t, t[i_peak] + self.PEAK_FIT_S))
+        if i1 <= i0:
+            return t[i_peak], y[i_peak]
+        yy = np.asarray(y[i0 - 1:i1 + 1])
+        mean3 = (yy[:-2] + yy[1:-1] + yy[2:]) / 3.0
+        k = int(np.argmax(mean3))
+        return t[i0 + k], float(mean3[k])
 
     def _lift(self, side: str, op: dict) -> dict:
         tp, yp = self._peak(side, op["i_peak"])
