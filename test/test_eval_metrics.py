@@ -82,3 +82,5 @@ def test_recovery_after_faults_times_the_return_to_the_clean_level():
     r = recovery_after_faults(est, truth, t, np.arange(n), fault)
     assert r["episodes"] == 2 and r["recovered_fraction"] == 0.5
     assert abs(r["median_recovery_ms"] - 500.0) < 1e-6 and abs(r["clean_level_mm"] - 10.0) < 1e-9
+    # The fault windows (each episode and 1 s after it): 10 frames at 200 mm of 75 -> p99 200 mm.
+    assert abs(r["fault_window_p99_mm"] - 200.0) < 1e-6

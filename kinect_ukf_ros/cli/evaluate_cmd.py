@@ -107,6 +107,11 @@ def checks(results: dict, faults: bool = False) -> list[tuple[str, bool, str]]:
                 g, n = u["p99_mm"], r["ukf_nogate"]["p99_mm"]
                 rows.append((f"{ex}: gating cuts p99 error by >= 50%", g <= 0.5 * n,
                              f"{g:.1f} vs {n:.1f} mm ungated ({100 * (1 - g / n):.0f}% lower)"))
+                if "recovery_fault_window_p99_mm" in u:
+                    g, n = u["recovery_fault_window_p99_mm"], r["ukf_nogate"]["recovery_fault_window_p99_mm"]
+                    rows.append((f"{ex}: gating cuts p99 error by >= 50% in the fault windows", g <= 0.5 * n,
+                                 f"{g:.1f} vs {n:.1f} mm ungated ({100 * (1 - g / n):.0f}% lower; frames in a "
+                                 f"jump or swap or within 1 s after)"))
         else:
             rows.append((f"{ex}: gate rejects <= 1% of joint observations", u["gated_fraction"] <= 0.01,
                          f"{100 * u['gated_fraction']:.2f} %"))

@@ -266,8 +266,12 @@ def recovery_after_faults(est_m: np.ndarray, truth_m: np.ndarray, times_s: np.nd
     ``within_s`` of its end, a frame's RMS error is back at most ``factor`` times the clean
     level and stays there for 5 frames.
 
-    Returns ``{"episodes", "recovered_fraction", "median_recovery_ms", "clean_level_mm"}``
-    (NaN where there is no episode).
+    Also ``fault_window_p99_mm``: the 99th percentile of the joint errors at the delivered
+    frames inside a fault episode or within ``within_s`` after one (where the faults act;
+    over all frames the percentile is mostly the ordinary noise of the clean ones).
+
+    Returns ``{"episodes", "recovered_fraction", "median_recovery_ms", "clean_level_mm",
+    "fault_window_p99_mm"}`` (NaN where there is no episode).
     """
     err = position_errors_m(est_m, truth_m, skip_frames=0)
     with np.errstate(invalid="ignore"):
@@ -279,9 +283,12 @@ def recovery_after_faults(est_m: np.ndarray, truth_m: np.ndarray, times_s: np.nd
     for e in ends:
         near |= (times_s >= times_s[e]) & (times_s < times_s[e] + within_s)
     clean = ~fault & ~near & (frame_index >= SKIP_FRAMES) & np.isfinite(frame_rms)
+    window = err[(fault | near) & (frame_index >= SKIP_FRAMES)]
+    window = window[np.isfinite(window)]
+    p99 = 1e3 * float(np.percentile(window, 99)) if window.size else float("nan")
     if not ends.size or not clean.any():
         return {"episodes": int(ends.size), "recovered_fraction": float("nan"),
-                "median_recovery_ms": float("nan"), "clean_level_mm": float("nan")}
+                "median_recovery_ms": float("nan"), "clean_level_mm": float("nan"), "fault_window_p99_mm": p99}
     level = float(np.median(frame_rms[clean]))
     ok = frame_rms <= factor * level
     times = []
@@ -298,4 +305,4 @@ def recovery_after_faults(est_m: np.ndarray, truth_m: np.ndarray, times_s: np.nd
     times = np.array(times)
     return {"episodes": int(ends.size), "recovered_fraction": float(np.mean(np.isfinite(times))),
             "median_recovery_ms": float(1e3 * np.nanmedian(times)) if np.isfinite(times).any() else float("nan"),
-            "clean_level_mm": 1e3 * level}
+            "clean_level_mm": 1e3 * level, "fault_window_p99_mm": p99}
