@@ -48,6 +48,9 @@
 #                            lengths by more than this (m) is an outlier whatever the covariance says: its
 #                            observation variance becomes at least its length error squared for that frame
 #                            (Kinect v2 leg links breathe by 20-29 mm SD, 90th percentile about 40 mm).
+#                            8FUAG uses 0.15: calibrated seated, its standing and walking legs read 2-3 cm
+#                            longer, and 0.10 down-weighted good joints (clean RMSE 20.1 vs 19.8 mm, hip
+#                            flexion 5.0 vs 4.9 deg; under faults 23.9 vs 23.0 mm, seeds 1-6).
 #   gap_q_max_frames         (optional, default 2) over a timestamp gap of k frames Q is scaled by min(k, this):
 #                            beyond it a loose profile's sigma points lie radians apart and the unscented
 #                            transform of the forward kinematics breaks down (simulated 2MS with dropped
@@ -161,6 +164,7 @@ profiles:
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
     twist_prior_sd_rad: 0.35
+    gate_length_m: 0.15  # seated calibration: standing, the legs' links read 2-3 cm longer (see header)
     gate_chi2: 16.27
     gate_max_frames: 5
     divergence_frames: 10

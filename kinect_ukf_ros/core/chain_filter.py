@@ -52,7 +52,8 @@ and catch non-anatomical postures):
   constant-velocity prediction of a fast knee raise run away), but a 25 cm jump counts as
   a 25 cm SD observation. Flagged in ``gated_mask`` with the gated joints, counted in
   ``downweighted``, not in ``n_gated``. (A fixed 100x made clean 8FUAG, whose seated
-  calibration leaves the standing legs' lengths 2-3 cm off, 7 % worse; this costs 1.4 %.)
+  calibration leaves the standing legs' lengths 2-3 cm off, 7 % worse; this cost 1.4 % at
+  0.10 m and nothing at the 0.15 m 8FUAG uses.)
 * Divergence: ``divergence_frames`` consecutive frames in which half or more of the
   usable joints were gated, or the NIS exceeded 10x its degrees of freedom, re-initialise
   the chain at the current observation: generic posture at the observed root, lengths
