@@ -59,6 +59,16 @@ def start_nodes(specs, params_file=None, env: dict | None = None, **popen_kwargs
     return procs
 
 
+def wait_for_publishers(executor, subscriptions, procs, timeout_s: float = 60.0) -> None:
+    """Spin ``executor`` until every subscription sees a publisher; RuntimeError when
+    ``timeout_s`` passes or a process of ``procs`` exits first."""
+    deadline = time.monotonic() + timeout_s
+    while not all(s.get_publisher_count() >= 1 for s in subscriptions):
+        if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+            raise RuntimeError("the ROS graph did not come up")
+        executor.spin_once(timeout_sec=0.05)
+
+
 def stop_nodes(procs, timeout_s: float = STOP_TIMEOUT_S) -> None:
     """SIGINT to each running process, wait up to ``timeout_s``, then SIGKILL the rest."""
     for p in procs:

@@ -72,7 +72,7 @@ def run_ros_bench(seconds: float = 120.0, rate: float = 1.0, exercise: str = "US
     from std_msgs.msg import Empty
     from visualization_msgs.msg import MarkerArray
 
-    from ..cli.launch_cmd import start_nodes, stop_nodes
+    from ..cli.launch_cmd import start_nodes, stop_nodes, wait_for_publishers
     from ..core.profiles import get_profile
     from . import graph
     from .conversions import ns_from_time_msg
@@ -121,11 +121,7 @@ def run_ros_bench(seconds: float = 120.0, rate: float = 1.0, exercise: str = "US
         procs = start_nodes(specs, env=env, stdout=log, stderr=log)
         t_start = time.monotonic()
         try:
-            deadline = time.monotonic() + 60.0
-            while not all(s.get_publisher_count() >= 1 for s in subs):
-                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                    raise RuntimeError("the ROS graph did not come up")
-                executor.spin_once(timeout_sec=0.05)
+            wait_for_publishers(executor, subs, procs)
             node.create_subscription(Empty, READY_TOPIC, lambda _: None, 1)
             driver = procs[0]
             deadline = time.monotonic() + 60.0 + seconds / rate * 1.5

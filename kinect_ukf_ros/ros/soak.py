@@ -87,7 +87,7 @@ def run_soak(hours: float = 1.0, rate: float = 10.0, exercise: str = "US", domai
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Empty
 
-    from ..cli.launch_cmd import start_nodes, stop_nodes
+    from ..cli.launch_cmd import start_nodes, stop_nodes, wait_for_publishers
     from ..core.skeleton import FRAME_PERIOD_S
     from . import conversions as conv
     from . import graph
@@ -160,11 +160,7 @@ def run_soak(hours: float = 1.0, rate: float = 10.0, exercise: str = "US", domai
         t_play = None
         drained = False
         try:
-            deadline = time.monotonic() + 60.0
-            while not all(s.get_publisher_count() >= 1 for s in subs):
-                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                    raise RuntimeError("the ROS graph did not come up")
-                executor.spin_once(timeout_sec=0.05)
+            wait_for_publishers(executor, subs, procs)
             node.create_subscription(Empty, READY_TOPIC, lambda _: None, 1)
             t_play = time.monotonic()
             say(f"playing {n_frames} frames ({hours:g} h of 30 Hz input) at rate {rate:g}: "
