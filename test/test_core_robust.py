@@ -214,3 +214,24 @@ def test_capping_q_over_gaps_keeps_2ms_on_track_through_dropped_bursts():
     uncapped = rmse(get_profile("2MS").to_dict() | {"gap_q_max_frames": 1000})
     assert get_profile("2MS").gap_q_max_frames == 2
     assert capped < 0.8 * uncapped, (capped, uncapped)
+
+
+def test_a_leg_that_jumps_as_a_whole_is_gated_as_a_whole():
+    # Knee, ankle and foot translated together by 27 cm for 4 frames (an occlusion jump): the
+    # knee fails the gate, and the ankle and foot, whose innovations equal the knee's, are
+    # refused with it though their larger R would let each pass alone.
+    rec = sinusoidal_recording(12.0, seed=30, noise_m=0.005, amplitude_rad=0.1, frequency_hz=0.3)
+    pos = rec.positions_m.copy()
+    leg = [JOINT_INDEX[j] for j in ("knee_left", "ankle_left", "foot_left")]
+    pos[200:204, leg] += np.array([0.12, 0.0, -0.24])
+    res = filter_chain("lower", PROFILE, rec.times_s, pos, rec.states)
+    bits = [1 << LOWER.joint_names.index(j) for j in ("knee_left", "ankle_left", "foot_left")]
+    assert all(res[i].gated_mask & b for i in (200, 201) for b in bits)
+    right = 1 << LOWER.joint_names.index("ankle_right")
+    assert not any(res[i].gated_mask & right for i in range(200, 204))
+    e = errors(res, rec.truth_positions_m["lower"])
+    assert e[200:202].max() < 0.05
+    # (Known limit: two predict-only frames widen the leg's prediction enough that the jump's
+    # third and fourth frames pass the chi-square gate, down-weighted by the length test only:
+    # the leg is pulled 25-29 cm there.) Back on track the frame after.
+    assert e[204:].max() < 0.05
