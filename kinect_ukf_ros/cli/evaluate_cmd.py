@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
@@ -142,15 +141,6 @@ def format_table(results: dict, faults: bool = False) -> str:
     return "\n".join(lines)
 
 
-def _finite_or_null(value):
-    """The results with NaN and infinities as None, so the JSON is strict."""
-    if isinstance(value, dict):
-        return {k: _finite_or_null(v) for k, v in value.items()}
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def plot(results: dict, path: str) -> None:
     """Grouped bars of RMSE, link-length SD, knee/hip angle RMSE and lag per exercise."""
     import matplotlib
@@ -193,7 +183,9 @@ def run(args) -> int:
     results = evaluate(args.exercise, args.seeds, args.seconds, args.faults, args.filterpy, progress,
                        args.ukf_velocity_scale, ablation=args.ablation)
     if args.json:
-        print(json.dumps(_finite_or_null(results)))
+        from ..io.json_safe import json_safe
+
+        print(json.dumps(json_safe(results), allow_nan=False))
     else:
         from ..core.profiles import get_profile
 

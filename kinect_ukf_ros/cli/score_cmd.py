@@ -14,8 +14,7 @@ import json
 from pathlib import Path
 
 from ..core.errors import UserError
-
-EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
+from ..fitness import EXERCISES
 
 
 def register(subparsers) -> None:

@@ -164,6 +164,11 @@ class _Counters:
     downweighted: int = 0
 
 
+def _bits(indices) -> int:
+    """The bit mask with bit i set for each chain joint index i (``gated_mask``)."""
+    return sum(1 << int(i) for i in indices)
+
+
 #: The plain-distance swap test acts only on joints this far (m, RMS) from their prediction.
 SWAP_MIN_OFFSET_M = 0.08
 #: The side test: summed over the leg pairs, how far (m) the joints labelled left must lie to
@@ -200,6 +205,7 @@ class ChainFilter:
         self._swap_pairs = [(names.index(f"{j}_left"), names.index(f"{j}_right"))
                             for j in ("knee", "ankle", "foot", "elbow", "wrist") if f"{j}_left" in names]
         self._swap_rows: dict[bytes, tuple] = {}  # per usable-joint mask
+        self._mask_rows: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # per usable-joint mask
         self._hips = (names.index("hip_left"), names.index("hip_right")) if "hip_left" in names else None
         # Per joint: the observed joints below it (on the far side of the link ending at it).
         child_link = {link.child_joint: i for i, link in enumerate(self.chain.links)}
@@ -446,8 +452,7 @@ class ChainFilter:
                 off = off_by > 0
                 if off.any():
                     self.counters.downweighted += int(off.sum())
-                    for i in np.flatnonzero(mask)[off]:
-                        off_mask |= 1 << int(i)
+                    off_mask = _bits(np.flatnonzero(mask)[off])
                     # Its variance becomes at least the square of its length error: a 25 cm
                     # jump counts as a 25 cm SD observation, an 11 cm stretch as 11 cm.
                     extra = np.repeat(np.maximum(np.minimum(off_by, 1e3) ** 2 - r, 0.0), 3)
@@ -477,8 +482,7 @@ class ChainFilter:
             self._swapped = swapped
             if n_gated:
                 used = np.flatnonzero(mask)
-                for i in used[gated]:
-                    gated_mask |= 1 << int(i)
+                gated_mask |= _bits(used[gated])
                 self.counters.gated += n_gated
                 if n_gated == n_obs:
                     return 0.0, 0, gated_mask, n_gated
@@ -523,7 +527,7 @@ class ChainFilter:
         """
         pairs = self._swap_rows.get(mask.tobytes())
         if pairs is None:
-            used = np.cumsum(mask) - 1  # chain joint index -> row in the observation
+            _, used = self._rows(mask)  # chain joint index -> row in the observation
             ok = [(used[a], used[b]) for a, b in self._swap_pairs if mask[a] and mask[b]]
             legs = [k for k, (a, _) in enumerate(p for p in self._swap_pairs if mask[p[0]] and mask[p[1]])
                     if self.chain.joint_names[a].rsplit("_", 1)[0] in LEG_KINDS]
@@ -567,6 +571,18 @@ class ChainFilter:
             d2[rows] = d2s_rows
         return zs.ravel(), d2, True
 
+    def _rows(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(used, row)`` for a usable-joint mask: the chain indices of the usable joints, and
+        each chain joint's row among them (-1 where not usable). Cached per mask."""
+        key = mask.tobytes()
+        rows = self._mask_rows.get(key)
+        if rows is None:
+            used = np.flatnonzero(mask)
+            row = np.full(self.chain.n_obs, -1)
+            row[used] = np.arange(len(used))
+            rows = self._mask_rows[key] = (used, row)
+        return rows
+
     def _with_limb_below(self, gated: np.ndarray, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """``gated`` (usable-joint rows) plus the joints below a gated one that moved with it:
         an innovation within half the gated joint's own of it, for a gated joint at least
@@ -574,9 +590,7 @@ class ChainFilter:
         rotating about its root moves its far joints further. The knee of a jumped leg fails
         the gate first (the ankles' and feet's larger R, joint_variance_scale, lets them pass):
         measured on simulated faults, seeds 1-6, this took the 2MS RMSE from 31.4 to 28.3 mm."""
-        used = np.flatnonzero(mask)
-        row = np.full(self.chain.n_obs, -1)
-        row[used] = np.arange(len(used))
+        used, row = self._rows(mask)
         out = gated.copy()
         for r in np.flatnonzero(gated):
             yj = y[r]
@@ -605,9 +619,7 @@ class ChainFilter:
         """
         chain = self.chain
         tol = self.profile.gate_length_m
-        used = np.flatnonzero(mask)
-        row = np.full(chain.n_obs, -1)
-        row[used] = np.arange(len(used))
+        used, row = self._rows(mask)
         pa, ch = chain.link_parent_obs, chain.link_child_obs
         both = mask[pa] & mask[ch]
         out = np.zeros(len(used))

@@ -76,6 +76,7 @@ from typing import Iterable
 import numpy as np
 
 from ..core.skeleton import FRAME_PERIOD_S, FRAME_RATE_HZ
+from ..io.json_safe import json_safe
 from .signals import SIDES, Sample, TableReader, samples_from_raw
 
 EXERCISES = ("2MS", "30SCS", "8FUAG", "US")
@@ -103,21 +104,6 @@ SPAN = 1.0 - 2.0 * _mj_inverse(0.25)
 
 def _deg(x: float | None) -> float | None:
     return None if x is None or not np.isfinite(x) else float(np.degrees(x))
-
-
-def _clean(v):
-    """JSON-safe copy: NaN/inf -> None, numpy scalars -> Python."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
 
 
 @dataclass
@@ -158,7 +144,7 @@ class Score:
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN as null)."""
-        return _clean({"exercise": self.exercise, "count": self.count, "time_s": self.time_s,
+        return json_safe({"exercise": self.exercise, "count": self.count, "time_s": self.time_s,
                        "repetitions": self.repetitions, "confidence": self.confidence,
                        "complete": self.complete, "phase": self.phase, "details": self.details})
 
