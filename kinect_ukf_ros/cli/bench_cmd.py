@@ -27,18 +27,29 @@ def register(sub) -> None:
         "MarkerArray with a kinect_ukf/skeleton subscriber (markers, the graph before the compact "
         "frame), or both, one after the other, side by side (default points)",
     )
+    p.add_argument(
+        "--executor",
+        default=None,
+        choices=("single", "events", "both"),
+        help="--ros: the rclpy executor every node spins: SingleThreadedExecutor (single), the experimental "
+        "EventsExecutor (events), or both, one after the other, side by side (default: $KINECT_UKF_EXECUTOR, "
+        "else single)",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     if args.ros:
         from ..ros.bench import WIRES, format_ros_bench, format_ros_bench_comparison, run_ros_bench
+        from ..ros.node_util import EXECUTORS
 
-        if args.wire != "both":
-            result = run_ros_bench(seconds=args.seconds, wire=args.wire)
+        wires = WIRES if args.wire == "both" else (args.wire,)
+        executors = EXECUTORS if args.executor == "both" else (args.executor,)
+        if len(wires) == 1 and len(executors) == 1:
+            result = run_ros_bench(seconds=args.seconds, wire=wires[0], executor=executors[0])
             print(json.dumps(result) if args.json else format_ros_bench(result))
             return 0
-        results = [run_ros_bench(seconds=args.seconds, wire=w) for w in WIRES]
+        results = [run_ros_bench(seconds=args.seconds, wire=w, executor=e) for w in wires for e in executors]
         print(
             json.dumps(results)
             if args.json

@@ -129,11 +129,13 @@ def run_ros_bench(
     domain_id: int | None = None,
     verbose: bool = False,
     wire: str = "points",
+    executor: str | None = None,
 ) -> dict:
     """Replay ``seconds`` of 30 Hz input through the four ROS processes and time it.
 
     ``wire``: ``points`` (the default graph) or ``markers`` (MarkerArray input and a skeleton subscriber,
-    the graph before the compact frame); see the module docstring.
+    the graph before the compact frame); see the module docstring. ``executor``: what every node spins
+    (node_util.EXECUTORS, set in the nodes' environment); None: as this process's environment says.
 
     Returns
     -------
@@ -151,12 +153,14 @@ def run_ros_bench(
         raise ValueError(f"wire must be one of {WIRES}, got {wire!r}")
     from ..config import load_profile
     from . import graph
+    from .node_util import EXECUTOR_ENV, executor_name
     from .processes import isolated_env, probe_node, start_nodes, stop_nodes
 
     if domain_id is None:  # the caller's ROS_DOMAIN_ID where set (several benches on one machine), else by pid
         env_id = os.environ.get("ROS_DOMAIN_ID", "")
         domain_id = int(env_id) if env_id.isdigit() else (os.getpid() % 97) + 1
     env = isolated_env(domain_id)
+    env[EXECUTOR_ENV] = executor_kind = executor_name({EXECUTOR_ENV: executor} if executor else env)
     calib = load_profile(exercise).calibration_frames
     load_before = os.getloadavg()
 
@@ -191,6 +195,7 @@ def run_ros_bench(
         "rate": rate,
         "exercise": exercise,
         "wire": wire,
+        "executor": executor_kind,
         "frames_recording": n_frames,
         "frames_in": outputs.frames_in,
         "frames_out": len(outputs.latencies_ms),
@@ -294,7 +299,8 @@ def format_ros_bench(result: dict) -> str:
     return "\n".join(
         [
             f"ROS graph bench: {result['seconds']:g} s of 30 Hz input at rate {result['rate']:g}, "
-            f"exercise {result['exercise']}, wire {result.get('wire', 'markers')}, 4 processes "
+            f"exercise {result['exercise']}, wire {result.get('wire', 'markers')}, "
+            f"executor {result.get('executor', 'single')}, 4 processes "
             f"({result['cpu_count']} CPUs, load {result['load_average']})",
             f"frames in {result['frames_in']}  out {result['frames_out']}  dropped {result['frames_dropped']}  "
             f"partial {result['partial_frames']}",
@@ -316,24 +322,29 @@ def _cpu_lines(cpu: dict | None) -> list[str]:
     ]
 
 
+def run_label(result: dict) -> str:
+    """A bench run's name in a comparison: its wire format and executor (``points/single``)."""
+    return f"{result.get('wire', 'markers')}/{result.get('executor', 'single')}"
+
+
 def format_ros_bench_comparison(results: list[dict]) -> str:
-    """Several bench results (one per wire format, in one run) side by side: CPU per frame per node and in
-    total, latency, frames dropped."""
+    """Several bench results (one per wire format and executor, in one run) side by side: CPU per frame per
+    node and in total, latency, frames dropped."""
     cpus = [r.get("cpu_ms_per_frame") or {} for r in results]
     nodes = [k for k in (cpus[0] or {}) if k not in ("total", "frames")]
     width = max([len(n) for n in nodes] + [28])
-    head = f"{'':{width}}" + "".join(f"{r['wire']:>12}" for r in results)
+    head = f"{'':{width}}" + "".join(f"{run_label(r):>16}" for r in results)
 
     def row(label, values):
-        return f"{label:{width}}" + "".join(f"{v:>12}" for v in values)
+        return f"{label:{width}}" + "".join(f"{v:>16}" for v in values)
 
     def num(v, fmt="{:.2f}"):
         return "n/a" if v is None else fmt.format(v)
 
     lines = [
-        f"ROS graph bench, wire formats side by side ({results[0]['seconds']:g} s each at rate "
+        f"ROS graph bench, runs side by side ({results[0]['seconds']:g} s each at rate "
         f"{results[0]['rate']:g}, exercise {results[0]['exercise']}, {results[0]['cpu_count']} CPUs; load "
-        + ", ".join(f"{r['wire']} {r['load_average']}" for r in results)
+        + ", ".join(f"{run_label(r)} {r['load_average']}" for r in results)
         + ")",
         head,
         "CPU per frame, steady state (ms):",

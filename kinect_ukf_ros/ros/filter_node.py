@@ -83,6 +83,7 @@ from .node_util import (
     declare_drop_log_period,
     refusal,
     run,
+    with_message_info,
 )
 
 _EDITABLE = ("exercise", "lost_timeout_s", "status_period_s", "frame_id", "marker_convention")
@@ -294,8 +295,8 @@ class FilterNode(Node):
         self.create_subscription(
             msg_type,
             self._input_topic,
-            self._on_bodies,
-            SENSOR_QOS,  # (msg, info)
+            with_message_info(self._on_bodies),
+            SENSOR_QOS,
             qos_overriding_options=QoSOverridingOptions.with_default_policies(),
         )
         self.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS)

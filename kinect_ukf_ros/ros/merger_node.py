@@ -62,7 +62,16 @@ from ..fitness import make_scorer, sample_from_merged
 from . import conversions as conv
 from . import drops, graph
 from . import param_checks as pc
-from .node_util import FRAME_QOS, LATCHED_QOS, SERVICE_QOS, declare, declare_drop_log_period, refusal, run
+from .node_util import (
+    FRAME_QOS,
+    LATCHED_QOS,
+    SERVICE_QOS,
+    declare,
+    declare_drop_log_period,
+    refusal,
+    run,
+    with_message_info,
+)
 from .rep155 import Rep155Output
 
 #: Live fitness score (std_msgs/String holding JSON; docs/fitness.md).
@@ -199,7 +208,7 @@ class MergerNode(Node):
             self.create_subscription(
                 JointState,
                 graph.CHAIN_STATE_TOPIC.format(chain=c),
-                lambda msg, info, c=c: self._on_state(c, msg, info),
+                with_message_info(lambda msg, info, c=c: self._on_state(c, msg, info)),
                 FRAME_QOS,
             )
             self.create_subscription(

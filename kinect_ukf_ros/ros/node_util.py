@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import signal
 import sys
 from collections.abc import Callable
@@ -129,12 +130,50 @@ def refusal(node: Node, params) -> str | None:
     return None
 
 
-def make_executor():
-    """The executor of every node: rclpy's SingleThreadedExecutor, the stable one (see
-    docs/decisions.md for why not the experimental EventsExecutor)."""
+#: Environment variable naming the executor every node spins (:data:`EXECUTORS`); unset: ``single``.
+EXECUTOR_ENV = "KINECT_UKF_EXECUTOR"
+#: ``single``: rclpy's SingleThreadedExecutor; ``events``: rclpy.experimental.EventsExecutor.
+EXECUTORS = ("single", "events")
+
+
+def executor_name(environ=None) -> str:
+    """The executor named by :data:`EXECUTOR_ENV` in ``environ`` (default ``os.environ``); a
+    :class:`StartupError` (exit 2) for a name not in :data:`EXECUTORS`."""
+    import os
+
+    name = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "") or "single"
+    if name not in EXECUTORS:
+        raise StartupError(f"{EXECUTOR_ENV}={name!r}: expected one of {', '.join(EXECUTORS)}", code=2)
+    return name
+
+
+def make_executor(name: str = "single"):
+    """The executor of a node: ``single`` (rclpy's SingleThreadedExecutor) or ``events`` (rclpy's
+    experimental EventsExecutor; see docs/decisions.md)."""
+    if name == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
     from rclpy.executors import SingleThreadedExecutor
 
     return SingleThreadedExecutor()
+
+
+def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
+    """``callback(msg, info)`` as a subscription callback that every executor calls with the message
+    info: rclpy's stock executors call it as ``(msg, info)``, the EventsExecutor of rclpy 7.1 (Jazzy)
+    with one ``(msg, info)`` tuple (a plain two-argument function then fails in it with SystemError)."""
+
+    def on_message(msg, info=None, /):
+        if info is None and type(msg) is tuple:
+            msg, info = msg
+        callback(msg, info)
+
+    # rclpy passes the info to a callback that cannot be called with one argument only.
+    on_message.__signature__ = inspect.Signature(
+        [inspect.Parameter(n, inspect.Parameter.POSITIONAL_ONLY) for n in ("msg", "info")]
+    )
+    return on_message
 
 
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
@@ -158,11 +197,12 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
 
 def _run(node_factory: Callable[[], Node], args: list[str] | None) -> int:
     rclpy.init(args=sys.argv if args is None else args)
-    node = None
+    node = executor = None
     code = 0
     try:
+        executor_kind = executor_name()
         node = node_factory()
-        executor = make_executor()
+        executor = make_executor(executor_kind)
         executor.add_node(node)
         while rclpy.ok() and not getattr(node, "done", False):
             executor.spin_once(timeout_sec=0.1)
@@ -179,6 +219,14 @@ def _run(node_factory: Callable[[], Node], args: list[str] | None) -> int:
             raise
         code = 0
     finally:
+        # Stopping now: a further stop signal must not land in the executor's teardown (in the
+        # EventsExecutor that is C++, which a KeyboardInterrupt aborts). The executor lets go of the
+        # node's entities before they are destroyed, and is gone before rclpy's own handlers go.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if executor is not None:
+            executor.shutdown()
+            del executor
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
