@@ -153,6 +153,19 @@ def _build_dtype(fields: tuple, point_step: int, big_endian: bool) -> np.dtype:
         raise CloudLayoutError(f"PointCloud2 fields do not fit point_step {point_step}: {exc}") from None
 
 
+def _body_groups(slot: np.ndarray, tid: np.ndarray) -> list[tuple[Any, Any, Any]]:
+    """``(body slot, tracking id, selection of its points)`` of each body in non-empty ``slot``/``tid``, by
+    slot, then id: a few bodies, one pass each, not one per point (one body, the usual frame: no sort)."""
+    if (slot == slot[0]).all() and (tid == tid[0]).all():
+        return [(slot[0], tid[0], slice(None))]
+    groups = []
+    for b_slot in np.unique(slot):
+        in_slot = slot == b_slot
+        for b_id in np.unique(tid[in_slot]):
+            groups.append((b_slot, b_id, in_slot & (tid == b_id)))
+    return groups
+
+
 def frame_from_cloud(msg: Any, origin_ns: int = 0) -> DecodedFrame:
     """:func:`frame_from_cloud_fields` of a PointCloud2 message: rclpy's or a bag reader's (only its
     attributes are read, so this stays free of ROS imports)."""
@@ -238,22 +251,18 @@ def frame_from_cloud_fields(
     slots = []
     if use.any():
         j_use, p_use, q_use, s_use = joint[use], pos[use], quat[use], state[use]
-        slot_use, tid_use = slot[use], tid[use]
-        for b_slot in np.unique(slot_use):  # a few bodies: one pass each, not one per point
-            in_slot = slot_use == b_slot
-            for b_id in np.unique(tid_use[in_slot]):
-                sel = in_slot & (tid_use == b_id)
-                body = Body(
-                    tracking_id=int(b_id),
-                    positions_m=np.full((N_JOINTS, 3), np.nan),
-                    states=np.zeros(N_JOINTS, dtype=np.int8),
-                )
-                j = j_use[sel]
-                body.positions_m[j] = p_use[sel]
-                body.orientations_wxyz[j] = q_use[sel]
-                body.states[j] = s_use[sel]
-                bodies.append(body)
-                slots.append(int(b_slot))
+        for b_slot, b_id, sel in _body_groups(slot[use], tid[use]):
+            body = Body(
+                tracking_id=int(b_id),
+                positions_m=np.full((N_JOINTS, 3), np.nan),
+                states=np.zeros(N_JOINTS, dtype=np.int8),
+            )
+            j = j_use[sel]
+            body.positions_m[j] = p_use[sel]
+            body.orientations_wxyz[j] = q_use[sel]
+            body.states[j] = s_use[sel]
+            bodies.append(body)
+            slots.append(int(b_slot))
     stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
     frame = Frame(time_s=(stamp_ns - origin_ns) * 1e-9, bodies=bodies)
     return DecodedFrame(

@@ -41,8 +41,6 @@ inverse.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
@@ -213,7 +211,8 @@ def frame_from_markers(msg: MarkerArray, origin_ns: int = 0, convention: str = "
 
 def finite_or_zero(values) -> list[float]:
     """Floats for a message field; non-finite values become 0.0 (never publish NaN)."""
-    return [float(v) if math.isfinite(v) else 0.0 for v in np.asarray(values, dtype=float).ravel()]
+    a = np.asarray(values, dtype=float).ravel()
+    return np.where(np.isfinite(a), a, 0.0).tolist()
 
 
 # --- one chain's StepResult <-> sensor_msgs/JointState (kinect_ukf/<chain>/state) -----------
@@ -250,6 +249,16 @@ STATE_EXTRAS = ("axes", "person_id_hi", "person_id_lo", "time_jumps_back")
 
 def state_names(chain) -> list[str]:
     """JointState names of a chain's state message (layout above)."""
+    names = _STATE_NAMES.get(chain.name)
+    if names is None:
+        names = _STATE_NAMES[chain.name] = tuple(_build_state_names(chain))
+    return list(names)
+
+
+_STATE_NAMES: dict[str, tuple[str, ...]] = {}  # chain name -> its state message's names (built once)
+
+
+def _build_state_names(chain) -> list[str]:
     names = list(chain.dof_names) + list(chain.link_names)
     names += [f"{j}_{c}" for j in chain.joint_names for c in "xyz"]
     names += [f"root_velocity_{c}" for c in "xyz"]
@@ -310,19 +319,65 @@ def state_msg_from_result(
 def state_extras(msg) -> tuple[str, int | None, int]:
     """``(axes, person_id, time_jumps_back)`` of a chain state message (layout above);
     ``("kinect_v2", None, 0)`` where absent."""
-    index = {n: i for i, n in enumerate(msg.name)}
-    pos = msg.position
-    axes = "kinect_v2"
-    if "axes" in index:
-        k = int(pos[index["axes"]])
-        axes = CONVENTIONS[k] if 0 <= k < len(CONVENTIONS) else "kinect_v2"
-    person = None
-    if "person_id_hi" in index and "person_id_lo" in index:
-        hi, lo = pos[index["person_id_hi"]], pos[index["person_id_lo"]]
-        if hi >= 0 and lo >= 0:
-            person = (int(hi) << 32) | int(lo)
-    jumps = int(pos[index["time_jumps_back"]]) if "time_jumps_back" in index else 0
-    return axes, person, jumps
+    return _state_layout(msg.name).extras(msg.position)
+
+
+class _StateLayout:
+    """Where each entry of a chain state message sits, for one list of names (a publisher sends the same
+    names in every message, so the merger looks them up once, not twice per message)."""
+
+    def __init__(self, names) -> None:
+        self.names = list(names)
+        self.index = {n: i for i, n in enumerate(self.names)}
+        self._chains: dict[str, tuple] = {}
+
+    def extras(self, pos) -> tuple[str, int | None, int]:
+        index = self.index
+        axes = "kinect_v2"
+        if "axes" in index:
+            k = int(pos[index["axes"]])
+            axes = CONVENTIONS[k] if 0 <= k < len(CONVENTIONS) else "kinect_v2"
+        person = None
+        if "person_id_hi" in index and "person_id_lo" in index:
+            hi, lo = pos[index["person_id_hi"]], pos[index["person_id_lo"]]
+            if hi >= 0 and lo >= 0:
+                person = (int(hi) << 32) | int(lo)
+        jumps = int(pos[index["time_jumps_back"]]) if "time_jumps_back" in index else 0
+        return axes, person, jumps
+
+    def of_chain(self, chain) -> tuple:
+        """Index arrays of ``chain``'s entries (KeyError if one is missing): joint positions, DOFs, links,
+        root velocity, SDs (None if any is missing), and the counters present with their index."""
+        got = self._chains.get(chain.name)
+        if got is None:
+            index = self.index
+
+            def at(names):
+                return np.array([index[n] for n in names], dtype=np.intp)
+
+            sd_names = [f"sd_{d}" for d in chain.dof_names]
+            got = self._chains[chain.name] = (
+                at([f"{j}_{c}" for j in chain.joint_names for c in "xyz"]),
+                at(chain.dof_names),
+                at(chain.link_names),
+                at([f"root_velocity_{c}" for c in "xyz"]),
+                at(sd_names) if all(n in index for n in sd_names) else None,
+                [(k, index[k]) for k in COUNTER_NAMES if k in index],
+            )
+        return got
+
+
+_LAYOUTS: list[_StateLayout] = []  # the last few name lists seen (one per chain and publisher layout)
+
+
+def _state_layout(names) -> _StateLayout:
+    for layout in _LAYOUTS:
+        if layout.names == names:
+            return layout
+    layout = _StateLayout(names)
+    _LAYOUTS.insert(0, layout)
+    del _LAYOUTS[8:]
+    return layout
 
 
 def result_from_state_msg(msg, chain, profile: str = ""):
@@ -331,32 +386,26 @@ def result_from_state_msg(msg, chain, profile: str = ""):
     an entry is missing."""
     from ..core.chain_filter import StepResult
 
-    index = {n: i for i, n in enumerate(msg.name)}
+    layout = _state_layout(msg.name)
+    index = layout.index
     pos = np.asarray(msg.position, dtype=float)
     vel = np.asarray(msg.velocity, dtype=float)
-    axes = state_extras(msg)[0]
-
-    def take(names, arr=pos):
-        return np.array([arr[index[n]] for n in names], dtype=float)
-
-    sd_names = [f"sd_{d}" for d in chain.dof_names]
-    has_sd = all(n in index for n in sd_names)
+    axes = layout.extras(pos)[0]
+    joints, dofs, links, root_vel, sds, counters = layout.of_chain(chain)
     return StepResult(
         chain=chain.name,
         time_s=ns_from_time_msg(msg.header.stamp) * 1e-9,
-        positions_m=input_axes_from_kinect(
-            take([f"{j}_{c}" for j in chain.joint_names for c in "xyz"]).reshape(-1, 3), axes
-        ),
-        angles_rad=take(chain.dof_names),
-        velocities_rad_s=take(chain.dof_names, vel),
-        lengths_m=take(chain.link_names),
-        root_velocity_m_s=input_axes_from_kinect(take([f"root_velocity_{c}" for c in "xyz"]), axes),
+        positions_m=input_axes_from_kinect(pos[joints].reshape(-1, 3), axes),
+        angles_rad=pos[dofs],
+        velocities_rad_s=vel[dofs],
+        lengths_m=pos[links],
+        root_velocity_m_s=input_axes_from_kinect(pos[root_vel], axes),
         nis=float(pos[index["nis"]]),
         n_observed=int(pos[index["n_observed"]]),
         predict_only=bool(pos[index["predict_only"]]),
         n_gated=int(pos[index["n_gated"]]) if "n_gated" in index else 0,
         profile=profile,
-        angle_sd_rad=take(sd_names) if has_sd else None,
-        velocity_sd_rad_s=take(sd_names, vel) if has_sd else None,
-        **{k: int(pos[index[k]]) for k in COUNTER_NAMES if k in index},
+        angle_sd_rad=pos[sds] if sds is not None else None,
+        velocity_sd_rad_s=vel[sds] if sds is not None else None,
+        **{k: int(pos[i]) for k, i in counters},
     )
