@@ -147,16 +147,16 @@ def executor_name(environ=None) -> str:
     return name
 
 
-def make_executor(name: str = "single"):
-    """The executor of a node: ``single`` (rclpy's SingleThreadedExecutor) or ``events`` (rclpy's
-    experimental EventsExecutor; see docs/decisions.md)."""
+def make_executor(name: str = "single", context=None):
+    """The executor of a node on ``context`` (None: rclpy's default): ``single`` (rclpy's
+    SingleThreadedExecutor) or ``events`` (rclpy's experimental EventsExecutor; see docs/decisions.md)."""
     if name == "events":
         from rclpy.experimental import EventsExecutor
 
-        return EventsExecutor()
+        return EventsExecutor(context=context)
     from rclpy.executors import SingleThreadedExecutor
 
-    return SingleThreadedExecutor()
+    return SingleThreadedExecutor(context=context)
 
 
 def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
