@@ -9,16 +9,20 @@ Topics
                                  (id = joint index, body index 0; conversions convention), built
                                  and published only while someone subscribes (RViz): it is the
                                  costliest message of a frame
-  pub  kinect_ukf/link_lengths   sensor_msgs/JointState: name = link, position = length (m)
+  pub  kinect_ukf/link_lengths   sensor_msgs/JointState: name = link, position = length (m); built
+                                 and published only while someone subscribes
   pub  kinect_ukf/joint_states_sd  sensor_msgs/JointState: joint_states' names, position = angle SD
-                                 (rad), velocity = angular-velocity SD (rad/s), from the filters' covariance
+                                 (rad), velocity = angular-velocity SD (rad/s), from the filters' covariance;
+                                 built and published only while someone subscribes
   pub  kinect_ukf/person         std_msgs/String JSON, latched: {"tracking_id", "since_stamp_ns",
                                  "changes"} each time the followed person changes
   pub  /humans/bodies/<id>/joint_states, /humans/bodies/tracked, TF body_<id>   with ``rep155``: the
                                  followed person as a REP-155 body (ros/rep155.py)
   pub  /diagnostics              diagnostic_msgs/DiagnosticArray every ``diagnostics_period_s``
-  pub  kinect_ukf/fitness        std_msgs/String, JSON: the fitness test's live score after every
-                                 merged frame (kinect_ukf_ros.fitness; layout in docs/fitness.md)
+  pub  kinect_ukf/fitness        std_msgs/String, JSON, latched: the fitness test's live score after every
+                                 merged frame while someone subscribes (kinect_ukf_ros.fitness; layout in
+                                 docs/fitness.md); frames are scored all the same, and a subscriber that
+                                 appears gets the latest score within FLUSH_PERIOD_S
   srv  ~/reset                   std_srvs/Trigger: restart the fitness scorer (a new test)
   param exercise                 fitness test scored (2MS, 30SCS, 8FUAG, US; '' = the lower filter's
                                  profile); a change restarts the scorer
@@ -76,6 +80,9 @@ from .rep155 import Rep155Output
 
 #: Live fitness score (std_msgs/String holding JSON; docs/fitness.md).
 FITNESS_TOPIC = "kinect_ukf/fitness"
+#: Longest period (s) of the timer that sends out frames whose other chain fell silent (it runs at a
+#: quarter of ``chain_timeout_s`` when that is shorter) and the latest fitness score to a new subscriber.
+FLUSH_PERIOD_S = 0.25
 
 
 class _ChainIn:
@@ -221,7 +228,8 @@ class MergerNode(Node):
         self.create_subscription(
             DiagnosticStatus, graph.DRIVER_STATUS_TOPIC, lambda msg: setattr(self, "driver_status", msg), LATCHED_QOS
         )
-        self.create_timer(0.05, self._flush_stale)
+        flush_period = min(FLUSH_PERIOD_S, float(self.get_parameter("chain_timeout_s").value) / 4)
+        self.create_timer(flush_period, self._on_flush_timer)
         self.create_timer(self.get_parameter("diagnostics_period_s").value, self._publish_diagnostics)
         self._init_fitness()
 
@@ -235,6 +243,7 @@ class MergerNode(Node):
             "filter's profile as its status reports it. A change restarts the scorer.",
         )
         self.fitness = None  # (exercise, FitnessScorer)
+        self._fitness_unsent = None  # (stamp, frame_time_s) of the last frame scored while nobody subscribed
         self.pub_fitness = self.create_publisher(String, FITNESS_TOPIC, LATCHED_QOS)
         self.create_service(Trigger, "~/reset", self._on_fitness_reset, qos_profile=SERVICE_QOS)
         # Registered after declaring: declare_parameter runs these callbacks too.
@@ -287,9 +296,13 @@ class MergerNode(Node):
         if self.fitness is None:
             return
         self.fitness[1].push(sample_from_merged(merged))
-        self._publish_fitness(stamp, merged.time_s)
+        if self.pub_fitness.get_subscription_count() > 0:
+            self._publish_fitness(stamp, merged.time_s)
+        else:  # building and sending the score costs more than scoring the frame: only for someone
+            self._fitness_unsent = (stamp, merged.time_s)
 
     def _publish_fitness(self, stamp=None, frame_time_s=None) -> None:
+        self._fitness_unsent = None
         doc = self.fitness[1].score().to_dict()
         doc["stamp_ns"] = conv.ns_from_time_msg(stamp) if stamp is not None else None
         doc["frame_time_s"] = frame_time_s
@@ -392,6 +405,16 @@ class MergerNode(Node):
             timeout = max(timeout, float(self.get_parameter("startup_timeout_s").value))
         return last is None or now - last > timeout
 
+    def _on_flush_timer(self) -> None:
+        """Frames whose other chain fell silent go out; a new fitness subscriber gets the latest score."""
+        self._flush_stale()
+        if (
+            self._fitness_unsent is not None
+            and self.fitness is not None
+            and self.pub_fitness.get_subscription_count() > 0
+        ):
+            self._publish_fitness(*self._fitness_unsent)
+
     def _flush_stale(self) -> None:
         if not self.pending:
             return
@@ -426,14 +449,22 @@ class MergerNode(Node):
             JointState(
                 header=header,
                 name=list(merged.dof_names),
-                position=[float(v) for v in merged.angles_rad],
-                velocity=[float(v) for v in merged.velocities_rad_s],
+                position=np.asarray(merged.angles_rad, dtype=float).tolist(),
+                velocity=np.asarray(merged.velocities_rad_s, dtype=float).tolist(),
             )
         )
-        self.pub_lengths.publish(
-            JointState(header=header, name=list(merged.link_names), position=[float(v) for v in merged.lengths_m])
-        )
-        self.pub_sd.publish(_sd_msg(header, merged.dof_names, entry))
+        # The other per-frame outputs (volatile: nobody would get a frame sent before subscribing) are built
+        # only for someone.
+        if self.pub_lengths.get_subscription_count() > 0:
+            self.pub_lengths.publish(
+                JointState(
+                    header=header,
+                    name=list(merged.link_names),
+                    position=np.asarray(merged.lengths_m, dtype=float).tolist(),
+                )
+            )
+        if self.pub_sd.get_subscription_count() > 0:
+            self.pub_sd.publish(_sd_msg(header, merged.dof_names, entry))
         person = entry.get("lower_person") if "lower" in entry else entry.get("upper_person")
         if self.rep155 is not None or self.pub_skeleton.get_subscription_count() > 0:
             frame_id = entry["frame_id"] or self.get_parameter("frame_id").value
