@@ -1,4 +1,5 @@
-"""kinect_ukf/fitness over real DDS: the live score equals the offline one; reset and exercise switch."""
+"""kinect_ukf/fitness over real DDS: the live score equals the offline one; reset and exercise switch; a
+subscriber that appears after the frames gets the latest score (it is built only while someone listens)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import pytest
 from conftest_ros import requires_rclpy
-from ros_helpers import graph_for_test
+from ros_helpers import SHIPPED, graph_for_test
 
 from kinect_ukf_ros.config import load_limits, load_profile
 
@@ -77,3 +78,30 @@ def test_live_fitness_score_equals_offline_and_restarts_on_reset_and_exercise_ch
     bad = SetParameters.Request(parameters=[Parameter("exercise", value="HOP").to_parameter_msg()])
     result = ros_probe.call(SetParameters, f"/{graph.MERGER_NAME}/set_parameters", bad).results[0]
     assert not result.successful and "expected one of" in result.reason
+
+
+def test_a_subscriber_that_appears_after_the_frames_gets_the_score_of_the_last_one(ros_procs, ros_probe):
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from kinect_ukf_ros.ros import graph
+    from kinect_ukf_ros.ros.conversions import ns_from_time_msg
+    from kinect_ukf_ros.ros.merger_node import FITNESS_TOPIC
+    from kinect_ukf_ros.ros.node_util import LATCHED_QOS
+
+    joint_states = ros_probe.subscribe(JointState, graph.JOINT_STATES_TOPIC)
+    ros_procs.start_graph(
+        graph_for_test(
+            exercise="US", source="replay", replay_file=SHIPPED, extra={graph.MERGER_NAME: {"exercise": "US"}}
+        )
+    )
+    ros_probe.release_when_matched()
+    driver = next(p for name, p, _ in ros_procs.procs if name == graph.DRIVER_NAME)
+    assert ros_probe.spin_until(lambda: driver.poll() is not None, timeout_s=60.0), "the replay did not end"
+    ros_probe.spin_until(lambda: False, 1.5)  # the last frames reach the merger
+    assert joint_states
+    last_ns = ns_from_time_msg(joint_states[-1].header.stamp)
+
+    box = ros_probe.subscribe(String, FITNESS_TOPIC, LATCHED_QOS)
+    assert ros_probe.spin_until(lambda: box and json.loads(box[-1].data)["stamp_ns"] == last_ns, timeout_s=10.0)
+    assert json.loads(box[-1].data)["exercise"] == "US"

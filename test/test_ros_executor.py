@@ -12,15 +12,15 @@ from ros_helpers import unique_domain_id
 pytestmark = requires_rclpy
 
 
-def test_executor_name_is_single_unless_the_environment_says_events():
+def test_executor_name_is_events_unless_the_environment_says_single():
     from kinect_ukf_ros.ros.node_util import EXECUTOR_ENV, StartupError, executor_name
 
-    assert executor_name({}) == "single"
-    assert executor_name({EXECUTOR_ENV: ""}) == "single"
-    assert executor_name({EXECUTOR_ENV: "events"}) == "events"
+    assert executor_name({}) == "events"
+    assert executor_name({EXECUTOR_ENV: ""}) == "events"
+    assert executor_name({EXECUTOR_ENV: "single"}) == "single"
     with pytest.raises(StartupError) as err:
         executor_name({EXECUTOR_ENV: "multi"})
-    assert err.value.code == 2 and "single, events" in str(err.value)
+    assert err.value.code == 2 and "events, single" in str(err.value)
 
 
 def test_message_info_callback_takes_two_arguments_or_one_pair():

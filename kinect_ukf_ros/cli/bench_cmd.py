@@ -30,10 +30,10 @@ def register(sub) -> None:
     p.add_argument(
         "--executor",
         default=None,
-        choices=("single", "events", "both"),
-        help="--ros: the rclpy executor every node spins: SingleThreadedExecutor (single), the experimental "
-        "EventsExecutor (events), or both, one after the other, side by side (default: $KINECT_UKF_EXECUTOR, "
-        "else single)",
+        choices=("events", "single", "both"),
+        help="--ros: the rclpy executor every node spins: the experimental EventsExecutor (events), "
+        "SingleThreadedExecutor (single), or both, one after the other, side by side (default: "
+        "$KINECT_UKF_EXECUTOR, else events)",
     )
     p.set_defaults(func=run)
 

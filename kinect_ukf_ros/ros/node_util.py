@@ -130,10 +130,13 @@ def refusal(node: Node, params) -> str | None:
     return None
 
 
-#: Environment variable naming the executor every node spins (:data:`EXECUTORS`); unset: ``single``.
+#: Environment variable naming the executor every node spins (:data:`EXECUTORS`); unset or empty:
+#: :data:`DEFAULT_EXECUTOR`.
 EXECUTOR_ENV = "KINECT_UKF_EXECUTOR"
-#: ``single``: rclpy's SingleThreadedExecutor; ``events``: rclpy.experimental.EventsExecutor.
-EXECUTORS = ("single", "events")
+#: ``events``: rclpy.experimental.EventsExecutor; ``single``: rclpy's SingleThreadedExecutor.
+EXECUTORS = ("events", "single")
+#: The EventsExecutor: about a quarter less CPU per frame for the graph (docs/speed.md, docs/decisions.md).
+DEFAULT_EXECUTOR = "events"
 
 
 def executor_name(environ=None) -> str:
@@ -141,13 +144,13 @@ def executor_name(environ=None) -> str:
     :class:`StartupError` (exit 2) for a name not in :data:`EXECUTORS`."""
     import os
 
-    name = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "") or "single"
+    name = (os.environ if environ is None else environ).get(EXECUTOR_ENV, "") or DEFAULT_EXECUTOR
     if name not in EXECUTORS:
         raise StartupError(f"{EXECUTOR_ENV}={name!r}: expected one of {', '.join(EXECUTORS)}", code=2)
     return name
 
 
-def make_executor(name: str = "single", context=None):
+def make_executor(name: str = DEFAULT_EXECUTOR, context=None):
     """The executor of a node on ``context`` (None: rclpy's default): ``single`` (rclpy's
     SingleThreadedExecutor) or ``events`` (rclpy's experimental EventsExecutor; see docs/decisions.md)."""
     if name == "events":
