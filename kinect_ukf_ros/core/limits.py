@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -100,7 +101,7 @@ def observed_flexion(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
     """The unsigned flexion (rad) of the hinge at ``b`` between ``a`` and ``c`` (3,): pi minus the
     angle a-b-c (0 straight); NaN where a point is not finite or two coincide."""
     u, v = a - b, c - b
-    nu, nv = np.linalg.norm(u), np.linalg.norm(v)
+    nu, nv = math.sqrt(u.dot(u)), math.sqrt(v.dot(v))  # np.linalg.norm's bits, without its wrapper
     if not (np.isfinite(nu) and np.isfinite(nv) and nu > 0 and nv > 0):
         return float("nan")
     return float(np.pi - np.arccos(np.clip(u @ v / (nu * nv), -1.0, 1.0)))
