@@ -226,8 +226,8 @@ class ChainFilter:
             if d in dofs
         ]
         self._advance_idx = (
-            np.concatenate([np.arange(3), self.chain.angle_idx]),
-            np.concatenate([np.arange(3, 6), self.chain.vel_idx]),
+            np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
+            np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
         )
         self.profile = get_profile(profile)
         if engine not in ENGINES:
@@ -390,6 +390,7 @@ class ChainFilter:
             out[..., pos] += dt * x[..., vel]
             return out
 
+        fx.advance = (pos, vel, float(dt))  # what it does, for an engine that computes F P F^T itself
         return fx
 
     def _process_covariance(self, dt: float) -> np.ndarray:
@@ -510,9 +511,10 @@ class ChainFilter:
         for h, (k, (a, b, c), limb) in enumerate(self._hinges):
             angle = float(self.ukf.x[chain.angle_idx[k]])
             bent = float("nan")
-            if mask[a] and mask[b] and mask[c] and not (update is not None and update.swapped):
+            near = angle <= lo[k] + REANCHOR_NEAR_RAD
+            if near and mask[a] and mask[b] and mask[c] and not (update is not None and update.swapped):
                 bent = observed_flexion(obs_pos[a], obs_pos[b], obs_pos[c])
-            held = angle <= lo[k] + REANCHOR_NEAR_RAD and bent > REANCHOR_MIN_FLEXION_RAD
+            held = near and bent > REANCHOR_MIN_FLEXION_RAD
             self._held[h] = self._held[h] + self._frames if held else 0
             if self._held[h] < REANCHOR_FRAMES:
                 continue

@@ -31,9 +31,15 @@ the two.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+try:  # optional: the per-joint blocks' inverses and distances compiled (the "fast" extra)
+    from . import _structured_numba as _kernels
+except ImportError:
+    _kernels = None
 
 #: The plain-distance swap test and the limb-below test act only on joints this far (m) from their prediction.
 SWAP_MIN_OFFSET_M = 0.08
@@ -149,15 +155,25 @@ class MaskRows:
         return cls(used=used, row=row, swap_a=row[pairs[:, 0]], swap_b=row[pairs[:, 1]], legs=legs, hips=hips)
 
 
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a vector (the same bits: the square root of ``v.dot(v)``), without its wrapper."""
+    return math.sqrt(v.dot(v))
+
+
 def block_information(S: np.ndarray, n: int) -> np.ndarray:
     """Inverses (n, 3, 3) of the per-joint (3, 3) diagonal blocks of an innovation covariance
-    ``S`` whose first ``3 n`` rows are ``n`` joints' x, y, z."""
+    ``S`` whose first ``3 n`` rows are ``n`` joints' x, y, z (compiled where numba is installed:
+    the adjugate formula, equal to rounding; non-finite where a block is singular)."""
+    if _kernels is not None:
+        return _kernels.block_information(np.ascontiguousarray(S, dtype=float), n)
     idx = np.arange(3 * n).reshape(n, 3)
     return np.linalg.inv(S[idx[:, :, None], idx[:, None, :]])
 
 
 def mahalanobis2(y: np.ndarray, info: np.ndarray) -> np.ndarray:
     """Squared Mahalanobis distances ``y_j^T info_j y_j`` (n,) of innovations ``y`` (n, 3)."""
+    if _kernels is not None:
+        return _kernels.mahalanobis2(np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(info, dtype=float))
     return np.einsum("ji,jik,jk->j", y, info, y)
 
 
@@ -168,7 +184,7 @@ def leg_side(zj: np.ndarray, rows: MaskRows) -> float:
     if rows.hips is None or not rows.legs.size:
         return 0.0
     lateral = zj[rows.hips[0]] - zj[rows.hips[1]]  # right hip -> left hip
-    norm = np.linalg.norm(lateral)
+    norm = _norm(lateral)
     if not norm > 0:
         return 0.0
     return float(np.sum((zj[rows.swap_a[rows.legs]] - zj[rows.swap_b[rows.legs]]) @ (lateral / norm)))
@@ -313,7 +329,8 @@ def length_outliers(
             child = row[ch[li]]
             if zp is not None:
                 u = zp[child] - zp[row[pa[li]]]
-                u = u / np.linalg.norm(u) if np.linalg.norm(u) > 0 else np.full(3, np.nan)
+                nu = _norm(u)
+                u = u / nu if nu > 0 else np.full(3, np.nan)
                 if _slid_alone(zj - zp, child, blamed[blamed != child], u):
                     if err[li] > out[child]:
                         out[child], dirs[child] = err[li], u
@@ -331,7 +348,7 @@ def _slid_alone(y: np.ndarray, child: int, below: np.ndarray, unit: np.ndarray) 
     if not below.size:
         return False
     yc = y[child]
-    nc = float(np.linalg.norm(yc))
+    nc = _norm(yc)
     if not (np.isfinite(nc) and nc > 0 and np.isfinite(y[below]).all() and np.isfinite(unit).all()):
         return False
     along = abs(float(yc @ unit)) >= SLIDE_COS * nc
@@ -379,7 +396,7 @@ def limb_below(gated: np.ndarray, y: np.ndarray, mask: np.ndarray, rows: MaskRow
     out = gated.copy()
     for r in np.flatnonzero(gated):
         yj = y[r]
-        nj = float(np.linalg.norm(yj))
+        nj = _norm(yj)
         if not np.isfinite(nj) or nj < SWAP_MIN_OFFSET_M:
             continue
         below = rows.row[layout.below[rows.used[r]] & mask]

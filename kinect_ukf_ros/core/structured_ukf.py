@@ -26,6 +26,11 @@ the observation noise over whole recordings (``test/test_core_structured_ukf.py`
 plain ``alpha`` in ``n_o`` dimensions the spread would be ``sqrt(n_o / n)`` times smaller and
 the two would differ, early on under a loose prior, by more.
 
+Where numba is installed (the ``fast`` extra) the arithmetic of ``predict``, ``redraw``, the
+unscented transform, ``update`` and ``linear_update`` runs compiled (``_structured_numba.py``; the
+same formulas, the gain applied through the Cholesky factor of S), else in numpy; the two agree
+to rounding (``test/test_core_structured_numba.py``).
+
 Numerical safety as in ``ukf.py``: the unscented transform is expanded about the centre
 point, P is symmetrised after each step, and when the Cholesky factorisation of P fails, P is
 repaired (eigenvalues clipped) and the repair counted.
@@ -48,6 +53,14 @@ from .ukf import (
     nearest_positive_definite,
     unscented_transform,
 )
+
+try:  # optional: the compiled arithmetic (pip install numba, or the project's "fast" extra)
+    from . import _structured_numba as _kernels
+except ImportError:
+    _kernels = None
+
+#: Which arithmetic a new StructuredUKF runs: "numba" or "numpy".
+BACKEND = "numpy" if _kernels is None else "numba"
 
 
 class StructuredUKF:
@@ -78,8 +91,10 @@ class StructuredUKF:
         self._c2 = self.w.lambda_ + n_o  # squared spread: offsets are sqrt(c2) * rows of chol(P_oo)
         self.sqrt = CholeskyRepair()  # its count: repairs of P (see redraw)
         self.sqrt.count = repairs
-        self._perm = np.concatenate([self.obs_idx, np.setdiff1d(np.arange(n), self.obs_idx)])
-        self._unperm = np.argsort(self._perm)
+        self._perm = np.concatenate([self.obs_idx, np.setdiff1d(np.arange(n), self.obs_idx)]).astype(np.int64)
+        self._unperm = np.argsort(self._perm).astype(np.int64)
+        self._nb = _kernels  # the compiled arithmetic, or None: numpy
+        self._obs64 = self.obs_idx.astype(np.int64)
         self._perm_ix, self._unperm_ix = np.ix_(self._perm, self._perm), np.ix_(self._unperm, self._unperm)
         self.sigmas = None
         self._U = None
@@ -93,7 +108,14 @@ class StructuredUKF:
 
     def predict(self, fx: Callable[[np.ndarray], np.ndarray], Q: np.ndarray) -> None:
         """Exact prior of the linear process function ``fx`` (elementwise over the last axis):
-        ``x = fx(x)``, ``P = F P F^T + Q``; then the update's sigma points are drawn."""
+        ``x = fx(x)``, ``P = F P F^T + Q``; then the update's sigma points are drawn.
+        Compiled where ``fx`` has an ``advance`` attribute ``(pos, vel, dt)``: ``fx`` adds ``dt``
+        times the states ``vel`` to the states ``pos`` (``ChainFilter._transition``'s)."""
+        advance = getattr(fx, "advance", None)
+        if self._nb is not None and advance is not None:
+            self.x, self.P = self._nb.predict(_c(self.x), _c(self.P), _c(Q), advance[0], advance[1], advance[2])
+            self.redraw()
+            return
         self.x = fx(self.x)
         P = fx(fx(self.P).T) + Q
         self.P = 0.5 * (P + P.T)
@@ -108,6 +130,9 @@ class StructuredUKF:
         P is positive definite (the velocity block is never in a sigma point). If it is not,
         P itself is replaced by its repaired version (:func:`~.ukf.nearest_positive_definite`)
         and the repair counted."""
+        if self._nb is not None:
+            self._redraw_compiled()
+            return
         o, n_o = self.obs_idx, self.obs_idx.size
         Pp = self.P[self._perm_ix]
         L = None
@@ -131,10 +156,24 @@ class StructuredUKF:
         self._Lx = c * L[self._unperm, :n_o]  # for P_xz (see _cross), rows in state order
         self.sigmas = sig
 
+    def _redraw_compiled(self) -> None:
+        """:meth:`redraw` by the compiled kernel (the numpy repair where P is not positive definite)."""
+        self.x, self.P = _c(self.x), _c(self.P)
+        sig, U, Lx, ok = self._nb.draw(self.x, self.P, self._perm, self._unperm, self._obs64, np.sqrt(self._c2))
+        if not ok:
+            self.sqrt.count += 1
+            self.P = nearest_positive_definite(self.P)
+            sig, U, Lx, ok = self._nb.draw(self.x, self.P, self._perm, self._unperm, self._obs64, np.sqrt(self._c2))
+        self.sigmas, self._U, self._Lx = sig, U, Lx
+
     def predict_observation(self, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray]):
         """The sigma points through ``hx`` (batched, full state vectors) and their unscented
         transform. Returns ``(h (2 n_o + 1, m), z_pred (m,), S (m, m))``, S including ``R``."""
         h = hx(self.sigmas)
+        if self._nb is not None:
+            h = _c(h)
+            zp, S = self._nb.unscented(h, self._Wm, self._Wc, _c(R))
+            return h, zp, S
         zp, S = unscented_transform(h, self._Wm, self._Wc, R)
         return h, zp, S
 
@@ -145,6 +184,8 @@ class StructuredUKF:
         or the ``predict_observation`` result for the same ``R``. Returns the normalised
         innovation squared ``y^T S^-1 y``."""
         h, zp, S = predicted if predicted is not None else self.predict_observation(R, hx)
+        if self._nb is not None and self._update_compiled(z, R, hx, h, zp, S):
+            return self._nis
         SI = np.linalg.inv(S)
         Pxz = self._cross(h, zp)
         K = Pxz @ SI
@@ -163,6 +204,29 @@ class StructuredUKF:
         self.P = 0.5 * (P + P.T)
         self.y, self.S = y, S
         return nis
+
+    def _update_compiled(self, z, R, hx, h, zp, S) -> bool:
+        """:meth:`update` by the compiled kernel; False (nothing changed) where S is not positive
+        definite, for the numpy path to take the step as it would."""
+        x1, P1, nis, SI_y, y, ok = self._nb.update(
+            self.x, self.P, self._Lx, _c(h), _c(zp), _c(S), _c(z), float(self._Wc[1])
+        )
+        if not ok:
+            return False
+        x, k = x1, 0
+        if self.iterate and hx is not None:
+            x, K, S_k, nis_k, k = iterate_update(
+                self.x, self.P, z, R, hx, self._lineariser(R, hx), (x1, None, S, y, nis), self.max_step, SI_y=SI_y
+            )
+            self.iterations += k
+            self.iterated_updates += int(k > 0)
+            if k:
+                P1 = self.P - K @ (S_k @ K.T)
+                P1 = 0.5 * (P1 + P1.T)
+                nis, S = nis_k, S_k
+        self.x, self.P = x, P1
+        self.y, self.S, self._nis = y, S, nis
+        return True
 
     def _cross(self, h: np.ndarray, zp: np.ndarray) -> np.ndarray:
         """The cross covariance ``P_xz`` (n, m) from the sigma points' observations ``h`` (the
@@ -192,7 +256,17 @@ class StructuredUKF:
 
     def linear_update(self, idx: np.ndarray, z: np.ndarray, r: np.ndarray) -> None:
         """A linear observation ``x[idx] = z`` after :meth:`update` (see :func:`~.ukf.linear_update`)."""
+        if self._nb is not None:
+            x, P, ok = self._nb.linear_update(_c(self.x), _c(self.P), _c(idx, np.int64), _c(z), _c(r))
+            if ok:
+                self.x, self.P = x, P
+                return
         self.x, self.P = linear_update(self.x, self.P, idx, z, r)
+
+
+def _c(a: np.ndarray, dtype=float) -> np.ndarray:
+    """``a`` as a C-contiguous array of ``dtype`` (itself where it is one already), as the kernels take it."""
+    return np.ascontiguousarray(a, dtype=dtype)
 
 
 def observed_state_idx(chain) -> np.ndarray:

@@ -175,6 +175,7 @@ def iterate_update(
     max_step: np.ndarray | None = None,
     max_iter: int = MAX_ITERATIONS,
     SI: np.ndarray | None = None,
+    SI_y: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int]:
     """Iterate a UKF update whose one linearisation did not hold (Gauss-Newton on the posterior).
 
@@ -214,6 +215,9 @@ def iterate_update(
         ``SMALL_STEP_RAD``, the one step is kept without a check.
     SI : ndarray (m, m), optional
         ``S^-1`` where the caller has it already (the same bits as inverting ``S`` here).
+    SI_y : ndarray (m,), optional
+        ``S^-1 y`` where the caller has it instead (then ``SI`` is not needed, and ``first``'s
+        gain may be None: it is returned only with 0 iterations, when the caller does not use it).
 
     Returns
     -------
@@ -228,11 +232,11 @@ def iterate_update(
         # Rotations that small bend the kinematics by less than 1 m x SMALL_STEP_RAD^2 / 2 (5 mm),
         # far under ITERATE_SD observation SDs; translations and lengths enter almost linearly.
         return x1, K, S, nis, 0
-    if SI is None:
-        SI = np.linalg.inv(S)
+    if SI_y is None:
+        SI_y = (np.linalg.inv(S) if SI is None else SI) @ y
     h1 = hx(x1[None, :])[0]
     too_far = max_step is not None and bool((step > max_step).any())
-    if not too_far and not (np.abs((z - h1) - R @ (SI @ y)) > ITERATE_SD * np.sqrt(np.diag(R))).any():
+    if not too_far and not (np.abs((z - h1) - R @ SI_y) > ITERATE_SD * np.sqrt(np.diag(R))).any():
         return x1, K, S, nis, 0
     try:
         L = np.linalg.cholesky(P)  # lower: d^T P^-1 d = |L^-1 d|^2

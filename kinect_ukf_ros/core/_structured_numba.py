@@ -1,0 +1,303 @@
+"""The structured UKF's arithmetic compiled with numba: the numeric core of ``structured_ukf.py``.
+
+Optional: importing this module raises ImportError where numba is not installed, and
+``StructuredUKF`` keeps its numpy path. The same filter as that path, by the same formulas up to
+the order of the sums, with one change of method: the gains are applied through the Cholesky
+factor ``C`` of the innovation covariance (``S = C C^T``, ``V = C^-1 P_zx``: ``x += V^T C^-1 y``,
+``P -= V^T V``) instead of ``K = P_xz S^-1``, which is never formed (``test_core_structured_numba.py``
+states the agreement). Plain loops, no BLAS or LAPACK (numba's own would import scipy's, 0.2 s of
+CPU per process); every product is written so that its inner loop runs along contiguous rows (an
+axpy, which the compiler vectorises without reordering a sum). ``cache=True``: compiled once per
+machine, loaded from the cache at import (the cost per process is in docs/speed.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+
+_f8_1 = types.float64[::1]
+_f8_2 = types.float64[:, ::1]
+_f8_2_ro = types.Array(types.float64, 2, "C", readonly=True)
+_i8_1 = types.int64[::1]
+_OPTS = {"cache": True, "nogil": True, "error_model": "numpy"}
+#: Where a kernel sums: the compiler may reorder the sums (and fuse multiply-adds) to vectorise
+#: them; NaN and Inf keep their meaning (no "nnan"/"ninf").
+_SUMS = dict(_OPTS, fastmath={"reassoc", "contract"})
+
+
+@njit(
+    [types.Tuple((_f8_1, _f8_2))(_f8_1, _f8_2, q, _i8_1, _i8_1, types.float64) for q in (_f8_2, _f8_2_ro)],
+    **_OPTS,
+)
+def predict(x, P, Q, pos, vel, dt):
+    """``x' = F x``, ``P' = F P F^T + Q`` symmetrised, for the constant-velocity ``F`` that adds
+    ``dt`` times the states ``vel`` to the states ``pos``: the numpy path's ``fx(fx(P).T) + Q``
+    operation by operation (the same bits)."""
+    n, k = x.size, pos.size
+    xo = x.copy()
+    for j in range(k):
+        xo[pos[j]] = x[pos[j]] + dt * x[vel[j]]
+    A = P.copy()  # P F^T: the columns pos gain dt times the columns vel
+    for i in range(n):
+        for j in range(k):
+            A[i, pos[j]] = P[i, pos[j]] + dt * P[i, vel[j]]
+    B = A.T.copy()  # F A, as the rows of A^T through fx
+    for i in range(n):
+        for j in range(k):
+            B[i, pos[j]] = A[pos[j], i] + dt * A[vel[j], i]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = B[i, j] + Q[i, j]
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.5 * (out[i, j] + out[j, i])
+            out[i, j] = s
+            out[j, i] = s
+    return xo, out
+
+
+@njit(**_SUMS)
+def _cholesky(A):
+    """Lower ``L`` with ``L L^T = A`` (row by row, from the lower triangle of ``A``), and whether
+    ``A`` was positive definite (a pivot not > 0, or infinite, fails; NaN fails)."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        Li = L[i]
+        for j in range(i + 1):
+            Lj = L[j]
+            s = A[i, j]
+            for k in range(j):
+                s -= Li[k] * Lj[k]
+            if j < i:
+                Li[j] = s / Lj[j]
+            elif not (s > 0.0) or s == np.inf:
+                return L, False
+            else:
+                Li[i] = math.sqrt(s)
+    return L, True
+
+
+@njit(
+    types.Tuple((_f8_2, _f8_2, _f8_2, types.boolean))(_f8_1, _f8_2, _i8_1, _i8_1, _i8_1, types.float64),
+    **_OPTS,
+)
+def draw(x, P, perm, unperm, obs, c):
+    """Sigma points of ``(x, P)`` over the ``obs`` states, as ``StructuredUKF.redraw``:
+    ``(sigmas (2 n_o + 1, n), U (n_o, n_o), Lx (n, n_o), ok)`` with ``U`` the spread (upper,
+    ``U^T U = c^2 P_oo``) and ``Lx`` the first ``n_o`` columns of ``c L`` (``P = L L^T``, observed
+    states first), rows in state order; ``ok`` False where P is not positive definite."""
+    n, n_o = x.size, obs.size
+    Pp = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            Pp[i, j] = P[perm[i], perm[j]]
+    L, ok = _cholesky(Pp)
+    sig = np.empty((2 * n_o + 1, n))
+    U = np.empty((n_o, n_o))
+    Lx = np.empty((n, n_o))
+    if not ok:
+        return sig, U, Lx, False
+    for i in range(n_o):
+        for j in range(n_o):
+            U[i, j] = c * L[j, i]
+    for r in range(n):
+        for i in range(n_o):
+            Lx[r, i] = c * L[unperm[r], i]
+    for r in range(2 * n_o + 1):
+        sig[r] = x
+    for i in range(n_o):
+        for j in range(n_o):
+            sig[1 + i, obs[j]] += U[i, j]
+            sig[1 + n_o + i, obs[j]] -= U[i, j]
+    return sig, U, Lx, True
+
+
+@njit(types.Tuple((_f8_1, _f8_2))(_f8_2, _f8_1, _f8_1, _f8_2), **_SUMS)
+def unscented(h, Wm, Wc, R):
+    """``ukf.unscented_transform(h, Wm, Wc, R)``, expanded about the centre point likewise."""
+    N, m = h.shape
+    aT = np.empty((m, N))  # a = h - h_0, transposed
+    awT = np.empty((m, N))  # Wc_i a_i, transposed
+    for i in range(N):
+        for j in range(m):
+            v = h[i, j] - h[0, j]
+            aT[j, i] = v
+            awT[j, i] = Wc[i] * v
+    wsum = 0.0
+    for i in range(N):
+        wsum += Wc[i]
+    mean = np.empty(m)
+    u = np.empty(m)
+    for j in range(m):
+        sm = 0.0
+        su = 0.0
+        for i in range(N):
+            sm += Wm[i] * aT[j, i]
+            su += awT[j, i]
+        mean[j] = sm
+        u[j] = su - 0.5 * wsum * sm
+    S = np.empty((m, m))
+    for r in range(m):
+        wr = awT[r]
+        for c in range(r, m):
+            ac = aT[c]
+            g = 0.0
+            for i in range(N):
+                g += wr[i] * ac[i]
+            v = g - mean[r] * u[c] - mean[c] * u[r] + R[r, c]
+            S[r, c] = v
+            S[c, r] = v
+    zp = np.empty(m)
+    for j in range(m):
+        zp[j] = h[0, j] + mean[j]
+    return zp, S
+
+
+@njit(**_SUMS)
+def _gain_update(x, P, Pxz, S, y):
+    """Kalman update with cross covariance ``Pxz`` (n, m), innovation covariance ``S`` and
+    innovation ``y``: ``(x + P_xz S^-1 y, P - P_xz S^-1 P_xz^T (symmetric), y^T S^-1 y, S^-1 y,
+    ok)``, through ``S = C C^T`` and ``W = P_xz C^-T``; ``ok`` False where S is not positive definite."""
+    n, m = Pxz.shape
+    C, ok = _cholesky(S)
+    if not ok:
+        return x, P, 0.0, y, False
+    W = np.empty((n, m))  # W C^T = Pxz, row by row
+    for r in range(n):
+        Wr = W[r]
+        for j in range(m):
+            Cj = C[j]
+            s = Pxz[r, j]
+            for k in range(j):
+                s -= Wr[k] * Cj[k]
+            Wr[j] = s / Cj[j]
+    e = np.empty(m)  # C e = y
+    for j in range(m):
+        Cj = C[j]
+        s = y[j]
+        for k in range(j):
+            s -= Cj[k] * e[k]
+        e[j] = s / Cj[j]
+    nis = 0.0
+    for j in range(m):
+        nis += e[j] * e[j]
+    x1 = np.empty(n)
+    for r in range(n):
+        Wr = W[r]
+        s = 0.0
+        for j in range(m):
+            s += Wr[j] * e[j]
+        x1[r] = x[r] + s
+    si_y = np.empty(m)  # C^T si_y = e
+    for j in range(m - 1, -1, -1):
+        s = e[j]
+        for k in range(j + 1, m):
+            s -= C[k, j] * si_y[k]
+        si_y[j] = s / C[j, j]
+    P1 = np.empty((n, n))
+    for r in range(n):
+        Wr = W[r]
+        for c in range(r, n):
+            Wc = W[c]
+            s = 0.0
+            for j in range(m):
+                s += Wr[j] * Wc[j]
+            v = P[r, c] - s  # P symmetric: the upper triangle, mirrored
+            P1[r, c] = v
+            P1[c, r] = v
+    return x1, P1, nis, si_y, True
+
+
+@njit(
+    types.Tuple((_f8_1, _f8_2, types.float64, _f8_1, _f8_1, types.boolean))(
+        _f8_1, _f8_2, _f8_2, _f8_2, _f8_1, _f8_2, _f8_1, types.float64
+    ),
+    **_SUMS,
+)
+def update(x, P, Lx, h, zp, S, z, w):
+    """The structured update (``StructuredUKF.update`` without its iteration): the cross covariance
+    ``P_xz = L_x D`` from the sigma points' observations ``h`` (``D = w (dz_+ - dz_-)``, ``w`` the
+    weight of the non-centre points), then the gain. Returns ``(x, P, nis, S^-1 y, y, ok)``."""
+    n, n_o = Lx.shape
+    m = zp.size
+    DT = np.empty((m, n_o))
+    for i in range(n_o):
+        for j in range(m):
+            DT[j, i] = w * ((h[1 + i, j] - zp[j]) - (h[1 + n_o + i, j] - zp[j]))
+    Pxz = np.empty((n, m))
+    for r in range(n):
+        Lr = Lx[r]
+        for j in range(m):
+            Dj = DT[j]
+            s = 0.0
+            for k in range(n_o):
+                s += Lr[k] * Dj[k]
+            Pxz[r, j] = s
+    y = np.empty(m)
+    for j in range(m):
+        y[j] = z[j] - zp[j]
+    x1, P1, nis, si_y, ok = _gain_update(x, P, Pxz, S, y)
+    return x1, P1, nis, si_y, y, ok
+
+
+@njit(
+    types.Tuple((_f8_1, _f8_2, types.boolean))(_f8_1, _f8_2, _i8_1, _f8_1, _f8_1),
+    **_SUMS,
+)
+def linear_update(x, P, idx, z, r):
+    """``ukf.linear_update``: the exact update with the observation ``x[idx] = z``, variances ``r``."""
+    k, n = idx.size, x.size
+    Pxz = np.empty((n, k))
+    S = np.empty((k, k))
+    y = np.empty(k)
+    for i in range(n):
+        for a in range(k):
+            Pxz[i, a] = P[i, idx[a]]
+    for a in range(k):
+        y[a] = z[a] - x[idx[a]]
+        for b in range(k):
+            S[a, b] = Pxz[idx[a], b]
+        S[a, a] += r[a]
+    x1, P1, _, _, ok = _gain_update(x, P, Pxz, S, y)
+    return x1, P1, ok
+
+
+@njit(types.float64[:, :, ::1](_f8_2, types.int64), **_OPTS)
+def block_information(S, n):
+    """``screening.block_information``: the inverses (n, 3, 3) of the first ``n`` (3, 3) diagonal
+    blocks of ``S``, by the adjugate (non-finite where a block is singular)."""
+    out = np.empty((n, 3, 3))
+    for j in range(n):
+        o = 3 * j
+        a, b, c = S[o, o], S[o, o + 1], S[o, o + 2]
+        d, e, f = S[o + 1, o], S[o + 1, o + 1], S[o + 1, o + 2]
+        g, h, k = S[o + 2, o], S[o + 2, o + 1], S[o + 2, o + 2]
+        c00, c01, c02 = e * k - f * h, c * h - b * k, b * f - c * e
+        c10, c11, c12 = f * g - d * k, a * k - c * g, c * d - a * f
+        c20, c21, c22 = d * h - e * g, b * g - a * h, a * e - b * d
+        inv = 1.0 / (a * c00 + b * c10 + c * c20)
+        out[j, 0, 0], out[j, 0, 1], out[j, 0, 2] = c00 * inv, c01 * inv, c02 * inv
+        out[j, 1, 0], out[j, 1, 1], out[j, 1, 2] = c10 * inv, c11 * inv, c12 * inv
+        out[j, 2, 0], out[j, 2, 1], out[j, 2, 2] = c20 * inv, c21 * inv, c22 * inv
+    return out
+
+
+@njit(_f8_1(_f8_2, types.float64[:, :, ::1]), **_OPTS)
+def mahalanobis2(y, info):
+    """``screening.mahalanobis2``: ``y_j^T info_j y_j`` (n,) of innovations ``y`` (n, 3)."""
+    n = y.shape[0]
+    out = np.empty(n)
+    for j in range(n):
+        s = 0.0
+        for r in range(3):
+            t = 0.0
+            for c in range(3):
+                t += info[j, r, c] * y[j, c]
+            s += y[j, r] * t
+        out[j] = s
+    return out

@@ -1,0 +1,129 @@
+"""The compiled structured-UKF arithmetic (optional, numba) against the numpy path it replaces.
+
+Tolerance: the compiled kernels compute the same formulas in another order (and apply the gain
+through the Cholesky factor of S instead of S^-1), so the two paths differ by rounding, which
+the filter's feedback carries along a recording: estimates within 1e-6 m on positions and
+1e-5 rad on angles (measured: at most 2.4e-8 m and 8e-8 rad, docs/speed.md), every gating,
+swap and observed-joint decision the same. The prediction is operation for operation the
+numpy one: the same bits.
+"""
+
+import numpy as np
+import pytest
+
+from kinect_ukf_ros.config import load_limits, load_profile
+from kinect_ukf_ros.core import kinematics, screening, structured_ukf
+from kinect_ukf_ros.core.chain_filter import filter_chain
+from kinect_ukf_ros.core.structured_ukf import StructuredUKF
+from kinect_ukf_ros.core.ukf import linear_update, unscented_transform
+from kinect_ukf_ros.evaluation.corruption import CorruptionConfig
+from kinect_ukf_ros.evaluation.simulate import simulate
+
+nb = pytest.importorskip("kinect_ukf_ros.core._structured_numba")
+
+POS_TOL_M = 1e-6
+ANGLE_TOL_RAD = 1e-5
+
+
+@pytest.fixture
+def numpy_path(monkeypatch):
+    """A context in which every kernel is switched off (the path without numba)."""
+
+    def switch_off():
+        monkeypatch.setattr(structured_ukf, "_kernels", None)
+        monkeypatch.setattr(screening, "_kernels", None)
+        monkeypatch.setattr(kinematics, "_kernel", None)
+
+    return switch_off
+
+
+def _covariance(rng, n):
+    a = rng.normal(size=(n, n))
+    return a @ a.T / n + 0.1 * np.eye(n)
+
+
+def test_prediction_has_the_numpy_paths_bits():
+    rng = np.random.default_rng(1)
+    n = 12
+    x, P, Q = rng.normal(size=n), _covariance(rng, n), 0.01 * _covariance(rng, n)
+    Q.flags.writeable = False  # as ChainFilter keeps it
+    pos, vel = np.arange(6, dtype=np.int64), np.arange(6, 12, dtype=np.int64)
+
+    def fx(s):
+        out = s.copy()
+        out[..., pos] += 0.04 * s[..., vel]
+        return out
+
+    x1, P1 = nb.predict(x, P, Q, pos, vel, 0.04)
+    P_ref = fx(fx(P).T) + Q
+    assert np.array_equal(x1, fx(x))
+    assert np.array_equal(P1, 0.5 * (P_ref + P_ref.T))
+
+
+def test_kernels_agree_with_the_numpy_formulas():
+    rng = np.random.default_rng(2)
+    n, obs = 10, np.array([0, 2, 3, 5, 7])
+    x, P = rng.normal(size=n), _covariance(rng, n)
+    u = StructuredUKF(x, P, obs)
+    u.redraw()
+    ref = StructuredUKF(x, P, obs)
+    ref._nb = None
+    ref.redraw()
+    np.testing.assert_allclose(u.sigmas, ref.sigmas, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u._Lx, ref._Lx, rtol=0, atol=1e-12)
+    h = np.tanh(u.sigmas[:, :6]) + u.sigmas[:, 1:7] ** 2
+    R = 0.1 * np.eye(6)
+    zp, S = nb.unscented(h, u._Wm, u._Wc, R)
+    zp_ref, S_ref = unscented_transform(h, u._Wm, u._Wc, R)
+    np.testing.assert_allclose(zp, zp_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(S, S_ref, rtol=1e-7, atol=1e-9)
+    idx, z, r = np.array([1, 4, 8], dtype=np.int64), rng.normal(size=3), np.array([0.1, 0.2, 0.3])
+    x1, P1, ok = nb.linear_update(x, P, idx, z, r)
+    x_ref, P_ref = linear_update(x, P, idx, z, r)
+    assert ok
+    np.testing.assert_allclose(x1, x_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(P1, P_ref, rtol=0, atol=1e-12)
+    assert np.array_equal(P1, P1.T)
+    S3 = _covariance(rng, 9)
+    y = rng.normal(size=(3, 3))
+    info = nb.block_information(S3, 3)
+    ref_info = np.linalg.inv(np.stack([S3[3 * j : 3 * j + 3, 3 * j : 3 * j + 3] for j in range(3)]))
+    np.testing.assert_allclose(info, ref_info, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(nb.mahalanobis2(y, info), np.einsum("ji,jik,jk->j", y, ref_info, y), rtol=1e-12)
+
+
+def test_a_covariance_that_is_not_positive_definite_is_repaired_and_counted():
+    n, obs = 6, np.array([0, 1, 2])
+    P = np.eye(n)
+    P[4, 4] = -1.0
+    u = StructuredUKF(np.zeros(n), P, obs)
+    u.redraw()
+    assert u.repairs == 1
+    assert np.linalg.eigvalsh(u.P).min() > 0
+    assert np.isfinite(u.sigmas).all()
+    ok = nb.draw(np.zeros(n), np.full((n, n), np.nan), u._perm, u._unperm, obs.astype(np.int64), 1.0)[-1]
+    assert not ok
+
+
+def _recordings():
+    for ex, seed, faults in (("2MS", 1, True), ("US", 2, False)):
+        o = simulate(ex, 12.0, seed, CorruptionConfig.faults() if faults else None).observed
+        yield ex, (o.times_s, o.positions_m, o.states)
+
+
+@pytest.mark.parametrize("chain", ["lower", "upper"])
+def test_compiled_and_numpy_paths_agree_over_whole_recordings(chain, numpy_path):
+    assert structured_ukf.BACKEND == "numba"
+    runs = []
+    for exercise, (t, p, s) in _recordings():
+        runs.append(filter_chain(chain, load_profile(exercise), t, p, s, limits=load_limits()))
+    numpy_path()
+    for (exercise, (t, p, s)), fast in zip(_recordings(), runs):
+        ref = filter_chain(chain, load_profile(exercise), t, p, s, limits=load_limits())
+        assert len(fast) == len(ref)
+        pos = max(float(np.abs(a.positions_m - b.positions_m).max()) for a, b in zip(fast, ref))
+        ang = max(float(np.abs(a.angles_rad - b.angles_rad).max()) for a, b in zip(fast, ref))
+        assert pos < POS_TOL_M and ang < ANGLE_TOL_RAD, (exercise, pos, ang)
+        for attr in ("gated_mask", "swapped", "n_observed", "diverged"):
+            assert [getattr(a, attr) for a in fast] == [getattr(b, attr) for b in ref], attr
+        assert fast[-1].iterated_updates == ref[-1].iterated_updates
