@@ -35,7 +35,7 @@ setup(
     install_requires=["setuptools", "numpy", "scipy", "filterpy", "pyyaml", "tqdm", "rosbags>=0.10"],
     extras_require={
         "plots": ["matplotlib"],
-        # Optional: the forward kinematics compiled (core/_kinematics_numba.py); numpy is the fallback.
+        # Optional: the step compiled (core/_kinematics_numba.py, core/_structured_numba.py); numpy is the fallback.
         "fast": ["numba"],
         "ros": ROS_WHEELS,
         # kinect-ukf filter DIR --scheduler ADDRESS: a folder on a Dask cluster (cli/batch.py; pure Python,
