@@ -130,8 +130,7 @@ class StructuredUKF:
         P is positive definite (the velocity block is never in a sigma point). If it is not,
         P itself is replaced by its repaired version (:func:`~.ukf.nearest_positive_definite`)
         and the repair counted."""
-        if self._nb is not None:
-            self._redraw_compiled()
+        if self._nb is not None and self._redraw_compiled():
             return
         o, n_o = self.obs_idx, self.obs_idx.size
         Pp = self.P[self._perm_ix]
@@ -156,15 +155,14 @@ class StructuredUKF:
         self._Lx = c * L[self._unperm, :n_o]  # for P_xz (see _cross), rows in state order
         self.sigmas = sig
 
-    def _redraw_compiled(self) -> None:
-        """:meth:`redraw` by the compiled kernel (the numpy repair where P is not positive definite)."""
+    def _redraw_compiled(self) -> bool:
+        """:meth:`redraw` by the compiled kernel; False (nothing changed) where P is not positive
+        definite, for the numpy path to repair and count it as it would."""
         self.x, self.P = _c(self.x), _c(self.P)
         sig, U, Lx, ok = self._nb.draw(self.x, self.P, self._perm, self._unperm, self._obs64, np.sqrt(self._c2))
-        if not ok:
-            self.sqrt.count += 1
-            self.P = nearest_positive_definite(self.P)
-            sig, U, Lx, ok = self._nb.draw(self.x, self.P, self._perm, self._unperm, self._obs64, np.sqrt(self._c2))
-        self.sigmas, self._U, self._Lx = sig, U, Lx
+        if ok:
+            self.sigmas, self._U, self._Lx = sig, U, Lx
+        return ok
 
     def predict_observation(self, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray]):
         """The sigma points through ``hx`` (batched, full state vectors) and their unscented
@@ -209,7 +207,7 @@ class StructuredUKF:
         """:meth:`update` by the compiled kernel; False (nothing changed) where S is not positive
         definite, for the numpy path to take the step as it would."""
         x1, P1, nis, SI_y, y, ok = self._nb.update(
-            self.x, self.P, self._Lx, _c(h), _c(zp), _c(S), _c(z), float(self._Wc[1])
+            _c(self.x), _c(self.P), _c(self._Lx), _c(h), _c(zp), _c(S), _c(z), float(self._Wc[1])
         )
         if not ok:
             return False
