@@ -102,7 +102,9 @@ def test_a_chains_smoother_is_filterpys_on_its_logged_moments(chain):
         small.append(log.state(k), log.covariance(k), log.dt(k), log.starts_segment(k))
     freed = sorted(smooth_moments(small, f.chain, f._q, release=True), key=lambda kxp: kxp[0])
     np.testing.assert_array_equal(np.array([x for _, x, _ in freed]), x_s)
-    assert all(block is None for block in small._x)
+    assert small.nbytes == 0
+    with pytest.raises(IndexError):
+        small.state(0)
 
 
 def test_recording_the_moments_changes_no_result():

@@ -192,8 +192,9 @@ def filter_file(
         The command's only output (:func:`.interrupts.committing`): a Ctrl-C during the write is
         held, and dropped once the output is in place.
     smooth : bool
-        RTS-smooth the forward pass (``filter_recording(smooth=True)``); the output's first line
-        is then the comment :data:`~kinect_ukf_ros.io.SMOOTHED_COMMENT`.
+        RTS-smooth the forward pass (``filter_recording(smooth=True)``, the moments in temporary
+        files: ``io.moment_file``); the output's first line is then the comment
+        :data:`~kinect_ukf_ros.io.SMOOTHED_COMMENT`.
 
     Returns
     -------
@@ -206,6 +207,7 @@ def filter_file(
     """
     from ..config import load_limits, load_profile
     from ..core.pipeline import filter_recording
+    from ..io.moment_file import file_moment_log
 
     start = time.perf_counter()
     output_file(output_path, [input_path])
@@ -227,6 +229,7 @@ def filter_file(
             parallel=parallel,
             limits=load_limits(),
             smooth=smooth,
+            moment_log=file_moment_log if smooth else None,
             progress=None if bar is None else bar.update,
         )
     finally:

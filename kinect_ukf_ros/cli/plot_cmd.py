@@ -135,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     if table is None:
         from ..config import load_limits, load_profile
         from ..core.pipeline import filter_recording
+        from ..io.moment_file import file_moment_log
         from .progress import Progress
 
         with Progress(2 * len(times_s), str(args.input), unit="chain-frame") as bar:
@@ -147,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
                 limits=load_limits(),
                 progress=bar.update,
                 smooth=args.smooth,
+                moment_log=file_moment_log if args.smooth else None,
             )
         table = result.table
     if len(table) == 0:

@@ -104,6 +104,7 @@ def score_file(
     from ..config import load_limits, load_profile
     from ..core.pipeline import filter_recording
     from ..io import read_recording
+    from ..io.moment_file import file_moment_log
 
     rec = read_recording(path, topic=topic, convention=convention)
     times, positions, states = rec.main_participant()
@@ -113,7 +114,14 @@ def score_file(
 
     with Progress(2 * len(times), str(path), unit="chain-frame") as bar:
         result = filter_recording(
-            times, positions, states, load_profile(exercise), limits=load_limits(), progress=bar.update, smooth=smooth
+            times,
+            positions,
+            states,
+            load_profile(exercise),
+            limits=load_limits(),
+            progress=bar.update,
+            smooth=smooth,
+            moment_log=file_moment_log if smooth else None,
         )
     if not len(result.table):
         raise UserError(f"{path}: no frame with a usable spine base: nothing to score")

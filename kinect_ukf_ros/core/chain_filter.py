@@ -196,6 +196,9 @@ class ChainFilter:
     record_moments : bool
         Keep every result's filtered moments in ``moments`` (a :class:`~.smoother.MomentLog`,
         since the last reset), for :meth:`smoothed`. Recording changes no result.
+    moment_log : callable, optional
+        Makes that log from the state dimension (default :class:`~.smoother.MomentLog`, in
+        memory; the shell passes one whose blocks go to a file, ``io.moment_file``).
     """
 
     def __init__(
@@ -207,9 +210,11 @@ class ChainFilter:
         gating: bool = True,
         limits: dict | None = None,
         record_moments: bool = False,
+        moment_log: Callable[[int], MomentLog] | None = None,
     ) -> None:
         self.chain = get_chain(chain) if isinstance(chain, str) else chain
         self._record_moments = bool(record_moments)
+        self._moment_log = MomentLog if moment_log is None else moment_log
         self.gating = bool(gating)
         self._layout = screening.Layout.of_chain(self.chain)
         self._mask_rows: dict[bytes, screening.MaskRows] = {}  # per usable-joint mask
@@ -250,6 +255,8 @@ class ChainFilter:
         self._bad_run = 0  # consecutive diverging frames
         self._held = np.zeros(len(self._hinges), dtype=int)  # frames (30 Hz) each hinge sat held at its bound
         self.counters = ChainCounters()
+        if getattr(self, "moments", None) is not None:
+            self.moments.close()
         self.moments: MomentLog | None = None
         self._segment_start = True  # the next result's state was not predicted from the previous one
         self._set_noise()
@@ -349,7 +356,7 @@ class ChainFilter:
         self.ukf = ENGINES[self.engine](self.chain, x0, P0, repairs)
         self._segment_start = True
         if self._record_moments and self.moments is None:
-            self.moments = MomentLog(len(x0))
+            self.moments = self._moment_log(len(x0))
         max_step = np.full(len(x0), np.inf)
         max_step[self.chain.angle_idx] = np.pi
         self.ukf.max_step = max_step
@@ -364,10 +371,17 @@ class ChainFilter:
             if not results:
                 return []
             raise ValueError("smoothed() needs a ChainFilter made with record_moments=True")
-        out = smooth_results(results, self.moments, self.chain, self._q, self._directions, self._bounds, release)
-        if release:
-            self.moments = None
-        return out
+        try:
+            return smooth_results(results, self.moments, self.chain, self._q, self._directions, self._bounds, release)
+        finally:
+            if release:
+                self.close_moments()
+
+    def close_moments(self) -> None:
+        """Drop the moment log and release its store (a file's: closed and gone); ``moments`` None."""
+        if self.moments is not None:
+            self.moments, log = None, self.moments
+            log.close()
 
     @property
     def state(self) -> np.ndarray:
@@ -671,12 +685,14 @@ def filter_chain(
     gating: bool = True,
     limits: dict | None = None,
     smooth: bool = False,
+    moment_log: Callable[[int], MomentLog] | None = None,
 ) -> list[StepResult]:
     """Run one chain over a whole recording (N frames of the followed body).
 
     ``progress``, if given, is called with the number of frames consumed so far
     (about every 100 frames and at the end). ``smooth``: the RTS-smoothed results
-    (:meth:`ChainFilter.smoothed`) instead of the filtered ones.
+    (:meth:`ChainFilter.smoothed`) instead of the filtered ones, the forward pass's moments
+    kept by ``moment_log`` (:class:`ChainFilter`), released however the run ends.
     """
     f = ChainFilter(
         chain,
@@ -686,16 +702,20 @@ def filter_chain(
         gating=gating,
         limits=limits,
         record_moments=smooth,
+        moment_log=moment_log,
     )
     out: list[StepResult] = []
     n = len(times_s)
-    for i in range(n):
-        out.extend(f.push(float(times_s[i]), positions_m[i], states[i]))
-        if progress is not None and (i + 1) % 100 == 0:
-            progress(i + 1)
-    out.extend(f.flush())
-    if smooth:
-        out = f.smoothed(out, release=True)
+    try:
+        for i in range(n):
+            out.extend(f.push(float(times_s[i]), positions_m[i], states[i]))
+            if progress is not None and (i + 1) % 100 == 0:
+                progress(i + 1)
+        out.extend(f.flush())
+        if smooth:
+            out = f.smoothed(out, release=True)
+    finally:
+        f.close_moments()
     if progress is not None:
         progress(n)
     return out

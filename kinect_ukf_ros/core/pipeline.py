@@ -21,6 +21,7 @@ from .chain_filter import StepResult, filter_chain
 from .chains import CHAIN_NAMES
 from .merge import merge_step, output_columns
 from .profiles import Profile, get_profile
+from .smoother import MomentLog
 
 
 @dataclass
@@ -90,6 +91,7 @@ def filter_recording(
     gating: bool = True,
     limits: dict | None = None,
     smooth: bool = False,
+    moment_log: Callable[[int], MomentLog] | None = None,
 ) -> RecordingResult:
     """Filter one person's recording with both chains and merge them.
 
@@ -112,8 +114,11 @@ def filter_recording(
     smooth : bool
         Offline: each chain's forward pass followed by the RTS smoother (``core/smoother.py``,
         in the chain's own process), then the merge as for the filter.
+    moment_log : callable, optional
+        Where each chain keeps its forward moments for the smoother (``filter_chain``; default in
+        memory). Picklable: the upper chain's process makes its own log with it.
     """
-    options = {"gating": gating, "limits": limits, "smooth": bool(smooth)}
+    options = {"gating": gating, "limits": limits, "smooth": bool(smooth), "moment_log": moment_log}
     profile = get_profile(exercise)
     times_s = np.asarray(times_s, dtype=float)
     positions_m = np.asarray(positions_m, dtype=float)

@@ -20,13 +20,16 @@ A prior that the forward pass repaired (``redraw``) is stored as repaired and us
 
 Memory: :class:`MomentLog` keeps per frame the state (float64, ``n`` values) and the upper
 triangle of ``P_k|k`` (float32 by default, ``n (n + 1) / 2`` values); the predicted moments
-are recomputed from them (``F`` and ``Q`` from ``dt``), so they cost nothing to store.
+are recomputed from them (``F`` and ``Q`` from ``dt``), so they cost nothing to store. Its full
+blocks go to a :class:`BlockStore`: in memory by default, a file from the shell
+(``kinect_ukf_ros.io.moment_file``), so the core reads and writes no file.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -116,8 +119,62 @@ def rts_smooth(x_f: np.ndarray, P_f: np.ndarray, F: np.ndarray, Q: np.ndarray) -
     return x_s, P_s
 
 
+#: Frames per block of a :class:`MomentLog` (a block of the upper chain: about 10 MB).
+BLOCK_FRAMES = 1024
+
+
+class BlockStore(Protocol):
+    """Where a :class:`MomentLog` keeps its full blocks: each block a tuple of arrays, put once,
+    in order, read back by index (the backward pass: last first), discarded from the end."""
+
+    def put(self, block: tuple[np.ndarray, ...]) -> None:
+        """Keep ``block`` as the next one (index: the number put before it)."""
+
+    def get(self, i: int) -> tuple[np.ndarray, ...]:
+        """Block ``i``, arrays equal to those put (dtype, shape and bits)."""
+
+    def discard_from(self, i: int) -> None:
+        """Blocks ``i`` and later will not be read again."""
+
+    def close(self) -> None:
+        """Release everything held (the store is not used after)."""
+
+
+class MemoryBlocks:
+    """The default :class:`BlockStore`: the blocks in memory, as put."""
+
+    def __init__(self) -> None:
+        self._blocks: list[tuple[np.ndarray, ...] | None] = []
+
+    def put(self, block: tuple[np.ndarray, ...]) -> None:
+        self._blocks.append(block)
+
+    def get(self, i: int) -> tuple[np.ndarray, ...]:
+        block = self._blocks[i]
+        if block is None:
+            raise IndexError(f"moment block {i} was discarded")
+        return block
+
+    def discard_from(self, i: int) -> None:
+        for j in range(max(0, i), len(self._blocks)):
+            self._blocks[j] = None
+
+    def close(self) -> None:
+        self._blocks.clear()
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for b in self._blocks if b is not None for a in b)
+
+
 class MomentLog:
     """The forward pass's moments of one chain, one entry per result it gave, for the smoother.
+
+    Entries are gathered in blocks of ``chunk`` frames (the state in float64, the upper triangle
+    of ``P`` in ``dtype``, the ``dt`` and the segment flag); a full block goes to ``store``, so the
+    log itself holds only the block being filled and the one last read back. With a store that
+    writes to a file (``kinect_ukf_ros.io.moment_file``) its memory does not grow with the
+    recording's length; every entry reads back with the bits it was given, whatever the store.
 
     Parameters
     ----------
@@ -127,18 +184,21 @@ class MomentLog:
         Storage type of the covariances (float32 by default: half the memory; the backward
         pass computes in float64). The states are kept in float64.
     chunk : int
-        Frames per storage block (the log grows block by block, never by copying).
+        Frames per block.
+    store : BlockStore, optional
+        Where the full blocks go; by default :class:`MemoryBlocks`. The log owns it
+        (:meth:`close`).
     """
 
-    def __init__(self, n: int, dtype=np.float32, chunk: int = 1024) -> None:
+    def __init__(self, n: int, dtype=np.float32, chunk: int = BLOCK_FRAMES, store: BlockStore | None = None) -> None:
         self.n = int(n)
         self.dtype = np.dtype(dtype)
         self._chunk = int(chunk)
         self._tri = np.triu_indices(self.n)
-        self._x: list[np.ndarray] = []
-        self._P: list[np.ndarray] = []
-        self._dt: list[float] = []
-        self._start: list[bool] = []
+        self._store = MemoryBlocks() if store is None else store
+        self._filling: tuple[np.ndarray, ...] | None = None  # block number len // chunk, not yet put
+        self._read: tuple[int, tuple[np.ndarray, ...]] | None = None  # the block last read back
+        self._live = 0  # blocks below this index can be read (see release_from)
         self.repaired_priors: dict[int, np.ndarray] = {}  # index -> the prior P_k|k-1 as the forward pass used it
         self._len = 0
 
@@ -147,12 +207,21 @@ class MomentLog:
 
     @property
     def nbytes(self) -> int:
-        """Memory held by the stored moments (bytes)."""
+        """Memory held by the stored moments (bytes; a store's file not counted)."""
+        held = [self._filling, self._read[1] if self._read else None]
         return (
-            sum(a.nbytes for a in self._x)
-            + sum(a.nbytes for a in self._P)
-            + 9 * self._len
+            sum(a.nbytes for b in held if b is not None for a in b)
+            + getattr(self._store, "nbytes", 0)
             + sum(p.nbytes for p in self.repaired_priors.values())
+        )
+
+    def _new_block(self) -> tuple[np.ndarray, ...]:
+        c = self._chunk
+        return (
+            np.empty((c, self.n)),
+            np.empty((c, len(self._tri[0])), dtype=self.dtype),
+            np.empty(c),
+            np.empty(c, dtype=bool),
         )
 
     def append(
@@ -164,39 +233,69 @@ class MomentLog:
         used where it repaired it."""
         i, j = divmod(self._len, self._chunk)
         if j == 0:
-            self._x.append(np.empty((self._chunk, self.n)))
-            self._P.append(np.empty((self._chunk, len(self._tri[0])), dtype=self.dtype))
-        self._x[i][j] = x
-        self._P[i][j] = np.asarray(P)[self._tri]
-        self._dt.append(float(dt_s))
-        self._start.append(bool(start) or self._len == 0)
+            if self._filling is not None:
+                self._store.put(self._filling)
+            self._filling = self._new_block()
+            self._live = i + 1
+        xb, Pb, dtb, startb = self._filling
+        xb[j] = x
+        Pb[j] = np.asarray(P)[self._tri]
+        dtb[j] = float(dt_s)
+        startb[j] = bool(start) or self._len == 0
         if repaired_prior is not None:
             self.repaired_priors[self._len] = np.array(repaired_prior, dtype=float)
         self._len += 1
 
-    def state(self, k: int) -> np.ndarray:
+    def _entry(self, k: int) -> tuple[tuple[np.ndarray, ...], int]:
+        if not 0 <= k < self._len:
+            raise IndexError(f"moment {k} of {self._len}")
         i, j = divmod(k, self._chunk)
-        return self._x[i][j]
+        if i >= self._live:
+            raise IndexError(f"moment {k} was released")
+        if i == (self._len - 1) // self._chunk:
+            return self._filling, j
+        if self._read is None or self._read[0] != i:
+            self._read = (i, self._store.get(i))
+        return self._read[1], j
+
+    def state(self, k: int) -> np.ndarray:
+        block, j = self._entry(k)
+        return block[0][j]
 
     def covariance(self, k: int) -> np.ndarray:
         """``P_k|k`` (n, n), float64."""
-        i, j = divmod(k, self._chunk)
+        block, j = self._entry(k)
         P = np.empty((self.n, self.n))
-        P[self._tri] = self._P[i][j]
-        P.T[self._tri] = self._P[i][j]
+        P[self._tri] = block[1][j]
+        P.T[self._tri] = block[1][j]
         return P
 
     def release_from(self, k: int) -> None:
-        """Free the storage blocks that hold only entries ``k`` and later (a backward pass that
-        has passed them): those entries can no longer be read."""
-        for i in range(-(-k // self._chunk), len(self._x)):
-            self._x[i] = self._P[i] = None
+        """Free the blocks that hold only entries ``k`` and later (a backward pass that has passed
+        them): those entries can no longer be read."""
+        i = -(-k // self._chunk)
+        if i >= self._live:
+            return
+        self._live = i
+        self._store.discard_from(i)
+        if self._read is not None and self._read[0] >= i:
+            self._read = None
+        if i <= (self._len - 1) // self._chunk:
+            self._filling = None
 
     def dt(self, k: int) -> float:
-        return self._dt[k]
+        block, j = self._entry(k)
+        return float(block[2][j])
 
     def starts_segment(self, k: int) -> bool:
-        return self._start[k]
+        block, j = self._entry(k)
+        return bool(block[3][j])
+
+    def close(self) -> None:
+        """Release the store (its file, if it has one); the log is not read after."""
+        self._filling = self._read = None
+        self._live = 0
+        self._store.close()
 
 
 def smooth_moments(log: MomentLog, chain: Chain, q_frame: np.ndarray, release: bool = False):
@@ -214,21 +313,23 @@ def smooth_moments(log: MomentLog, chain: Chain, q_frame: np.ndarray, release: b
     n = log.n
     pairs = chain_value_velocity_idx(chain)
     x_s = P_s = None
+    next_start, next_dt = True, 0.0  # entry k+1's segment flag and dt (read before its block is freed)
     for k in range(len(log) - 1, -1, -1):
         x_f, P_f = log.state(k), log.covariance(k)
-        if k == len(log) - 1 or log.starts_segment(k + 1):
+        if next_start:
             x_s, P_s = x_f.copy(), P_f
         else:
-            dt = log.dt(k + 1)
+            repaired = log.repaired_priors.pop(k + 1, None) if release else log.repaired_priors.get(k + 1)
             x_s, P_s = rts_step(
                 x_f,
                 P_f,
-                transition_matrix(n, pairs, dt),
-                process_covariance(q_frame, pairs, dt),
+                transition_matrix(n, pairs, next_dt),
+                process_covariance(q_frame, pairs, next_dt),
                 x_s,
                 P_s,
-                log.repaired_priors.get(k + 1),
+                repaired,
             )
+        next_start, next_dt = log.starts_segment(k), log.dt(k)
         if release:
             log.release_from(k)
         yield k, x_s, P_s
