@@ -60,7 +60,9 @@ def main(argv: list[str]) -> int:
         peak = max(peak, tree_rss_kb(proc.pid))
         time.sleep(0.2)
     wall = time.perf_counter() - start
-    print(f"treerss: peak {peak / 1024:.0f} MB, {wall:.0f} s, exit {proc.returncode}: {' '.join(argv)}", file=sys.stderr)
+    print(
+        f"treerss: peak {peak / 1024:.0f} MB, {wall:.0f} s, exit {proc.returncode}: {' '.join(argv)}", file=sys.stderr
+    )
     return proc.returncode
 
 

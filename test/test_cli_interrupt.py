@@ -83,9 +83,10 @@ def interrupt(args: list, delay_s: float, cwd: Path) -> subprocess.CompletedProc
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-def run_child(code: str, args: list) -> tuple[subprocess.Popen, str]:
-    """Run Python ``code`` (which sends its own Ctrl-C) with ``args`` as its argv, in a group of its own;
-    return the finished process and its stderr, once no process of the group is left."""
+def run_child(code: str, args: list, env: dict | None = None) -> tuple[subprocess.Popen, str]:
+    """Run Python ``code`` (which sends its own Ctrl-C) with ``args`` as its argv, in a group of its own
+    (``env``: its environment); return the finished process and its stderr, once no process of the group
+    is left."""
     proc = subprocess.Popen(
         [sys.executable, "-c", code, *map(str, args)],
         stdout=subprocess.PIPE,
@@ -93,6 +94,7 @@ def run_child(code: str, args: list) -> tuple[subprocess.Popen, str]:
         text=True,
         start_new_session=True,
         preexec_fn=default_sigint,
+        env=env,
     )
     _, err = proc.communicate(timeout=120)
     assert group_gone(proc.pid)
@@ -205,3 +207,28 @@ def test_ctrl_c_during_a_folder_batch(tmp_path, recording):
     manifest = out / "kinect-ukf-manifest.json"
     if manifest.exists():  # (it is not if the Ctrl-C came before the run had listed the folder)
         assert json.loads(manifest.read_text())["run"]["state"] == "interrupted"
+
+
+def test_ctrl_c_in_the_backward_pass_leaves_no_moment_file(tmp_path, recording):
+    """``filter --smooth`` interrupted while the lower chain reads its moments back from its temporary
+    file (the upper chain's worker is then stopped with its own): exit 130, no output, and nothing in
+    TMPDIR, where both chains' moment files were."""
+    out = tmp_path / "out.csv"
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    code = (
+        "import os, signal, sys\n"
+        "from kinect_ukf_ros.io import moment_file\n"
+        "real_get = moment_file.FileBlocks.get\n"
+        "def get(self, i):\n"
+        "    os.killpg(os.getpgid(0), signal.SIGINT)\n"
+        "    return real_get(self, i)\n"
+        "moment_file.FileBlocks.get = get\n"
+        "from kinect_ukf_ros.cli import main\n"
+        "sys.exit(main(sys.argv[1:]))\n"
+    )
+    args = ["filter", recording, "--exercise", "US", "--smooth", "-o", out]
+    proc, err = run_child(code, args, env=os.environ | {"TMPDIR": str(tmp)})
+    assert proc.returncode == 130 and messages(err) == ["kinect-ukf: interrupted"], err
+    assert not out.exists() and list(tmp.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]

@@ -219,3 +219,22 @@ def test_evaluate_recordings_refuses_smooth_in_one_line(tmp_path, capsys):
     assert main(["evaluate", "--recordings", str(tmp_path), "--exercise", "US", "--smooth"]) == 2
     err = capsys.readouterr().err
     assert "--smooth" in err and len(err.strip().splitlines()) == 1
+
+
+def test_smoothing_block_by_block_in_place_gives_the_same_results(monkeypatch):
+    """The smoothed results built a block of frames at a time (16 here; the forward kinematics per
+    block), into the results list itself, equal those of one block holding every frame."""
+    import kinect_ukf_ros.core.smoother as smoother
+
+    f, out = run_logged("upper")
+    whole = f.smoothed(out)
+    monkeypatch.setattr(smoother, "BLOCK_FRAMES", 16)
+    assert len(out) > 3 * 16
+    filtered = list(out)
+    same = f.smoothed(out, release=True, in_place=True)
+    assert same is out and all(a is not b for a, b in zip(same, filtered))
+    for a, b in zip(whole, same):
+        np.testing.assert_array_equal(a.positions_m, b.positions_m)
+        np.testing.assert_array_equal(a.angles_rad, b.angles_rad)
+        np.testing.assert_array_equal(a.root_velocity_m_s, b.root_velocity_m_s)
+        np.testing.assert_array_equal(a.angle_sd_rad, b.angle_sd_rad)

@@ -128,6 +128,8 @@ def test_a_failing_run_closes_its_moment_files(tmpdir_env):
             raise RuntimeError("stop")
 
     with pytest.raises(RuntimeError, match="stop"):
-        filter_chain("lower", PROFILE, TIMES, POSITIONS, STATES, limits=LIMITS, progress=fail, smooth=True, moment_log=log_of)
+        filter_chain(
+            "lower", PROFILE, TIMES, POSITIONS, STATES, limits=LIMITS, progress=fail, smooth=True, moment_log=log_of
+        )
     assert len(made) == 1 and made[0]._store._file.closed
     assert files_open_in(tmpdir_env) == [] and list(tmpdir_env.iterdir()) == []

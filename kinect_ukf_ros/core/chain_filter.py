@@ -361,18 +361,21 @@ class ChainFilter:
         max_step[self.chain.angle_idx] = np.pi
         self.ukf.max_step = max_step
 
-    def smoothed(self, results: list[StepResult], release: bool = False) -> list[StepResult]:
+    def smoothed(self, results: list[StepResult], release: bool = False, in_place: bool = False) -> list[StepResult]:
         """``results`` (every result since the last reset, in order) with the RTS-smoothed
         estimate in place of the filtered one (:func:`~.smoother.smooth_results`: the same
         anatomical limits, the forward pass's screening decisions and segments). Needs
         ``record_moments``. ``release``: the log's memory is freed as the backward pass goes,
-        and the log is gone after (``moments`` None)."""
+        and the log is gone after (``moments`` None). ``in_place``: the list ``results`` itself
+        gets the smoothed entries."""
         if self.moments is None:
             if not results:
                 return []
             raise ValueError("smoothed() needs a ChainFilter made with record_moments=True")
         try:
-            return smooth_results(results, self.moments, self.chain, self._q, self._directions, self._bounds, release)
+            return smooth_results(
+                results, self.moments, self.chain, self._q, self._directions, self._bounds, release, in_place
+            )
         finally:
             if release:
                 self.close_moments()
@@ -713,7 +716,7 @@ def filter_chain(
                 progress(i + 1)
         out.extend(f.flush())
         if smooth:
-            out = f.smoothed(out, release=True)
+            out = f.smoothed(out, release=True, in_place=True)
     finally:
         f.close_moments()
     if progress is not None:
