@@ -221,15 +221,10 @@ def test_evaluate_recordings_refuses_smooth_in_one_line(tmp_path, capsys):
     assert "--smooth" in err and len(err.strip().splitlines()) == 1
 
 
-def test_smoothing_block_by_block_in_place_gives_the_same_results(monkeypatch):
-    """The smoothed results built a block of frames at a time (16 here; the forward kinematics per
-    block), into the results list itself, equal those of one block holding every frame."""
-    import kinect_ukf_ros.core.smoother as smoother
-
+def test_smoothing_in_place_gives_the_same_results():
+    """The smoothed results put into the forward pass's own list equal those in a new list."""
     f, out = run_logged("upper")
     whole = f.smoothed(out)
-    monkeypatch.setattr(smoother, "BLOCK_FRAMES", 16)
-    assert len(out) > 3 * 16
     filtered = list(out)
     same = f.smoothed(out, release=True, in_place=True)
     assert same is out and all(a is not b for a, b in zip(same, filtered))

@@ -350,40 +350,36 @@ def smooth_results(
     ``results`` are the forward pass's ``StepResult`` (one per ``log`` entry, same order). Each
     smoothed state is brought into the anatomical ``bounds`` as the forward pass does
     (``limits.clip_state`` with the smoothed covariance), then its joint positions follow from
-    the forward kinematics with the calibrated ``directions`` (a block of frames per call). The
-    state fields (positions, angles, velocities, lengths, root velocity, standard deviations)
-    are the smoothed ones; the rest (NIS, joints used, gating, counters) are the forward pass's.
-    ``release``: free the log as the backward pass goes (:func:`smooth_moments`); it is used up.
-    ``in_place``: ``results`` (a list) gets the smoothed results in place of its entries and is
-    returned, so the filtered and the smoothed results are never both held whole.
+    the forward kinematics with the calibrated ``directions`` (all frames in one call: the batched
+    kinematics' last bits depend on the batch's size). The state fields (positions, angles,
+    velocities, lengths, root velocity, standard deviations) are the smoothed ones; the rest (NIS,
+    joints used, gating, counters) are the forward pass's. ``release``: free the log as the backward
+    pass goes (:func:`smooth_moments`); it is used up. ``in_place``: ``results`` (a list) gets the
+    smoothed results in place of its entries and is returned, so the filtered and the smoothed
+    results are never both held whole.
     """
     if len(results) != len(log):
         raise ValueError(f"{len(results)} results but {len(log)} logged moments")
-    n = len(log)
     out = results if in_place else list(results)
-    states = sds = None
+    if not len(log):
+        return out
+    states = np.empty((len(log), log.n))
+    sds = np.empty((len(log), log.n))
     for k, x, P in smooth_moments(log, chain, q_frame, release):
-        lo = k - k % BLOCK_FRAMES  # the first frame of k's block, which is filled last frame first
-        if states is None:
-            size = min(lo + BLOCK_FRAMES, n) - lo
-            states, sds = np.empty((size, log.n)), np.empty((size, log.n))
         if bounds is not None:
             x, _ = clip_state(chain, x, bounds[0], bounds[1], P)
-        states[k - lo] = x
-        sds[k - lo] = np.sqrt(np.clip(np.diagonal(P), 0.0, None))
-        if k > lo:
-            continue
-        positions = forward_kinematics(chain, states, directions)  # the block's frames at once
-        for i in range(len(states)):
-            out[lo + i] = dataclasses.replace(
-                out[lo + i],
-                positions_m=positions[i],
-                angles_rad=states[i, chain.angle_idx],
-                velocities_rad_s=states[i, chain.vel_idx],
-                lengths_m=states[i, chain.length_idx],
-                root_velocity_m_s=states[i, 3:6],
-                angle_sd_rad=sds[i, chain.angle_idx],
-                velocity_sd_rad_s=sds[i, chain.vel_idx],
-            )
-        states = sds = None
+        states[k] = x
+        sds[k] = np.sqrt(np.clip(np.diagonal(P), 0.0, None))
+    positions = forward_kinematics(chain, states, directions)  # all frames at once
+    for k in range(len(out)):
+        out[k] = dataclasses.replace(
+            out[k],
+            positions_m=positions[k],
+            angles_rad=states[k, chain.angle_idx],
+            velocities_rad_s=states[k, chain.vel_idx],
+            lengths_m=states[k, chain.length_idx],
+            root_velocity_m_s=states[k, 3:6],
+            angle_sd_rad=sds[k, chain.angle_idx],
+            velocity_sd_rad_s=sds[k, chain.vel_idx],
+        )
     return out
