@@ -387,8 +387,10 @@ def test_a_dask_cluster_losing_a_worker_still_does_every_file_once(tmp_path):
 
 
 def test_ctrl_c_on_a_dask_run_then_a_rerun_finishes_it(tmp_path):
-    """Ctrl-C while a worker holds r00 at the gate: exit 130, r00 pending in the manifest; the rerun
-    does r00 only (the others are complete)."""
+    """Ctrl-C while a worker holds r00 at the gate: exit 130, r00 pending in the manifest. Dask cannot
+    stop the running task: released, it finishes r00 on its worker, and its file does not become the
+    output (only the run renames a task's staged file into place). The rerun does r00 only (the
+    others are complete) and leaves no temporary."""
     gate_dir = tmp_path / "gate"
     gate_dir.mkdir()
     inputs, out, names = dataset(tmp_path, 4)
@@ -417,6 +419,8 @@ def test_ctrl_c_on_a_dask_run_then_a_rerun_finishes_it(tmp_path):
         assert run["state"] == "interrupted"
         assert {n: e["status"] for n, e in files.items()} == {names[0]: "pending"} | {n: "done" for n in names[1:]}
         (gate_dir / "release").touch()  # the task already running finishes its file on the worker
+        wait_for(lambda: "r00.csv" in (gate_dir / "log").read_text().split(), "the cancelled task to finish")
+        assert not (out / "r00_filtered.csv").exists()
         again = subprocess.run(args + ["--scheduler", address], capture_output=True, text=True, env=env, timeout=240)
     assert again.returncode == 0, again.stderr
     assert statuses(out) == {names[0]: "done"} | {n: "skipped" for n in names[1:]}
@@ -450,3 +454,18 @@ def test_one_run_at_a_time_per_output_folder(tmp_path, capsys):
         == f"kinect-ukf: error: {out}: another kinect-ukf filter run is writing to this folder\n"
     )
     assert [p.name for p in out.iterdir()] == [f".{MANIFEST}.lock"]
+
+
+def test_the_temporaries_a_run_removes(tmp_path):
+    """An atomic writer's, a cluster task's staged file and the atomic writer's of that; nothing else."""
+    from kinect_ukf_ros.cli.batch import staged_output
+    from kinect_ukf_ros.io.manifest import remove_temporaries
+
+    output = tmp_path / "r00_filtered.csv"
+    staged = Path(staged_output(str(output), "3f2a1b9c0d"))
+    left = [".r00_filtered.csv.k2j_3x.tmp", staged.name, f".{staged.name}.a8_bq1.tmp"]
+    kept = ["r00_filtered.csv", ".r01_filtered.csv.k2j_3x.tmp", f".{MANIFEST}.lock", ".other.tmp"]
+    for name in left + kept:
+        (tmp_path / name).write_text("x")
+    assert remove_temporaries(tmp_path, ["r00_filtered.csv", MANIFEST]) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept)

@@ -14,7 +14,8 @@ The contract (docs/formats.md, "Folders and datasets"):
   the pool; the files it held go to a new pool, each at most :data:`MAX_ATTEMPTS` times in all.
 * A Dask cluster (``--scheduler ADDRESS``): one task per file, run where the workers see the same
   paths (a shared file system). The scheduler reruns the tasks of a lost worker (up to its
-  ``distributed.scheduler.allowed-failures``, default 3, then the file fails).
+  ``distributed.scheduler.allowed-failures``, default 3, then the file fails). A task writes a staged
+  file that this process renames into place (:func:`run_dask`): only the run puts outputs in place.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def job(input_path: str, output_path: str, options: dict) -> dict:
     result = {"ok": False, "worker": f"{socket.gethostname()}:{os.getpid()}", "error": None}
     try:
         s = _filter(Path(input_path), Path(output_path), options)
-        result.update(ok=True, frames=s.n_frames, rows=s.n_rows, duration_s=s.duration_s)
+        result.update(ok=True, frames=s.n_frames, rows=s.n_rows, duration_s=s.duration_s, staged=output_path)
     except UserError as exc:
         result["error"] = str(exc)
     except Exception as exc:  # a bug: still one line, and the other files go on
@@ -196,9 +197,33 @@ def run_local(tasks: list[Task], jobs: int, on_result: Callable[[Task, dict], No
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+def staged_output(output: str, run_id: str) -> str:
+    """Where a cluster task writes ``output`` for the run ``run_id``: a hidden name beside it
+    (``.<name>.<run_id>.tmp``, which :func:`~kinect_ukf_ros.io.manifest.remove_temporaries` removes)."""
+    folder, name = os.path.split(output)
+    return os.path.join(folder, f".{name}.{run_id}.tmp")
+
+
+def _put_in_place(task: Task, result: dict) -> dict:
+    """A cluster task's result, its staged output renamed into place here (the run's process, which
+    holds the folder's lock) if it succeeded."""
+    if result.get("ok"):
+        try:
+            os.replace(result.pop("staged"), task.output)
+        except OSError as exc:
+            result = result | {"ok": False, "error": f"{task.output}: cannot put it in place: {describe_os_error(exc)}"}
+    return result
+
+
 def run_dask(tasks: list[Task], address: str, on_result: Callable[[Task, dict], None]) -> None:
     """Filter ``tasks`` on the Dask cluster whose scheduler is at ``address``, one task per file,
-    calling ``on_result`` here as each finishes (in the order they finish)."""
+    calling ``on_result`` here as each finishes (in the order they finish).
+
+    Each task writes its output under a staged name (:func:`staged_output`) and this process renames
+    it into place when the result comes: Dask cannot stop a task that is already running, so after a
+    Ctrl-C (the futures cancelled) such a task still finishes on its worker, and its file must not
+    become an output behind this run's back (or a later run's, with other settings). What it leaves
+    is a hidden temporary that the next run removes; the file itself is ``pending`` and done again."""
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -217,7 +242,7 @@ def run_dask(tasks: list[Task], address: str, on_result: Callable[[Task, dict], 
         submitted = client.map(
             job,
             [t.input for t in tasks],
-            [t.output for t in tasks],
+            [staged_output(t.output, run_id) for t in tasks],
             [t.options for t in tasks],
             key=[f"kinect-ukf-filter-{run_id}-{t.index}" for t in tasks],
             pure=False,
@@ -226,7 +251,7 @@ def run_dask(tasks: list[Task], address: str, on_result: Callable[[Task, dict], 
         for future in as_completed(submitted, loop=client.loop):
             task = futures.pop(future)
             try:
-                result = future.result()
+                result = _put_in_place(task, future.result())
             except Exception as exc:  # KilledWorker: lost workers past allowed-failures
                 if type(exc).__name__ == "KilledWorker":
                     result = _died(task, "each time the cluster tried it")

@@ -107,20 +107,32 @@ def is_complete(entry: dict | None, settings_key: str, input_stamp: tuple[int, i
     return (entry.get("output_size"), entry.get("output_mtime_ns")) == out_stamp
 
 
+def _temporary_of(name: str, wanted: set[str]) -> bool:
+    """Whether ``name`` is a temporary of one of the ``wanted`` outputs: ``.<name>.<random>.tmp``
+    (:func:`.atomic.atomic_open`), a cluster task's staged ``.<name>.<run>.tmp``
+    (``cli.batch.staged_output``), or the atomic writer's temporary of that staged file,
+    ``..<name>.<run>.tmp.<random>.tmp``."""
+    if not (name.startswith(".") and name.endswith(".tmp")):
+        return False
+    stem = name.lstrip(".")[:-4]
+    for _ in range(3):  # "<name>.<random>", "<name>.<run>", "<name>.<run>.tmp.<random>"
+        stem = stem.rpartition(".")[0]
+        if stem in wanted:
+            return True
+    return False
+
+
 def remove_temporaries(folder: Path | str, names: list[str]) -> int:
-    """Remove what a killed writer left of :func:`.atomic.atomic_open` for these output names
-    (``.<name>.<random>.tmp`` in ``folder``); the number removed."""
+    """Remove what a killed writer left for these output names in ``folder`` (see
+    :func:`_temporary_of`); the number removed."""
     wanted = set(names)
     removed = 0
     with contextlib.suppress(OSError):
         for entry in os.scandir(folder):
-            name = entry.name
-            if name.startswith(".") and name.endswith(".tmp"):
-                stem = name[1:-4].rpartition(".")[0]  # ".<name>.<random>.tmp" -> "<name>"
-                if stem in wanted:
-                    with contextlib.suppress(FileNotFoundError):
-                        os.unlink(entry.path)
-                        removed += 1
+            if _temporary_of(entry.name, wanted):
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(entry.path)
+                    removed += 1
     return removed
 
 
