@@ -301,3 +301,33 @@ def mahalanobis2(y, info):
             s += y[j, r] * t
         out[j] = s
     return out
+
+
+@njit(types.Tuple((types.boolean, types.boolean))(_f8_1, _f8_1, _f8_1, types.float64), **_OPTS)
+def step_sizes(x1, x_prior, max_step, small):
+    """``ukf.iterate_update``'s first test of the one-step posterior ``x1``: ``(some state with a
+    finite max_step moved more than small, some state moved more than its max_step)``."""
+    moved = False
+    too_far = False
+    for i in range(x1.size):
+        step = abs(x1[i] - x_prior[i])
+        if max_step[i] < np.inf and step > small:
+            moved = True
+        if step > max_step[i]:
+            too_far = True
+    return moved, too_far
+
+
+@njit(types.boolean(_f8_1, _f8_1, _f8_2, _f8_1, types.float64), **_OPTS)
+def linearisation_holds(z, h1, R, SI_y, sd):
+    """``ukf.iterate_update``'s second test: the residual at the one-step posterior ``z - h1`` is
+    within ``sd`` observation SDs of the one its linearisation predicts (``R S^-1 y``) in every
+    coordinate."""
+    m = z.size
+    for i in range(m):
+        p = 0.0
+        for j in range(m):
+            p += R[i, j] * SI_y[j]
+        if abs((z[i] - h1[i]) - p) > sd * math.sqrt(R[i, i]):
+            return False
+    return True

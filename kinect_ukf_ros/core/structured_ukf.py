@@ -45,7 +45,9 @@ import numpy as np
 from .ukf import (
     ALPHA,
     BETA,
+    ITERATE_SD,
     KAPPA,
+    SMALL_STEP_RAD,
     CholeskyRepair,
     MerweWeights,
     iterate_update,
@@ -212,7 +214,7 @@ class StructuredUKF:
         if not ok:
             return False
         x, k = x1, 0
-        if self.iterate and hx is not None:
+        if self.iterate and hx is not None and not self._one_step_holds(x1, z, R, hx, SI_y):
             x, K, S_k, nis_k, k = iterate_update(
                 self.x, self.P, z, R, hx, self._lineariser(R, hx), (x1, None, S, y, nis), self.max_step, SI_y=SI_y
             )
@@ -225,6 +227,20 @@ class StructuredUKF:
         self.x, self.P = x, P1
         self.y, self.S, self._nis = y, S, nis
         return True
+
+    def _one_step_holds(self, x1, z, R, hx, SI_y) -> bool:
+        """:func:`~.ukf.iterate_update`'s tests of the one-step posterior ``x1``, compiled: True where
+        it would return the one step unchanged without iterating (no rotation moved more than
+        ``SMALL_STEP_RAD``; or none beyond ``max_step`` and the linearisation holds at ``x1``)."""
+        if self.max_step is None:
+            return False
+        moved, too_far = self._nb.step_sizes(x1, _c(self.x), _c(self.max_step), SMALL_STEP_RAD)
+        if not moved:
+            return True
+        if too_far:
+            return False
+        h1 = _c(hx(x1[None, :])[0])
+        return self._nb.linearisation_holds(_c(z), h1, _c(R), SI_y, ITERATE_SD)
 
     def _cross(self, h: np.ndarray, zp: np.ndarray) -> np.ndarray:
         """The cross covariance ``P_xz`` (n, m) from the sigma points' observations ``h`` (the
