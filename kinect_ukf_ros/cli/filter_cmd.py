@@ -151,7 +151,9 @@ def register(subparsers) -> None:
         "--smooth",
         action="store_true",
         help="offline: RTS-smooth each chain's forward pass (every frame's estimate uses the frames "
-        "after it too; docs/smoother.md); same columns, a '# kinect-ukf: smoothed' line first",
+        "after it too; docs/smoother.md); same columns, a '# kinect-ukf: smoothed' line first. The "
+        "forward moments wait in temporary files in TMPDIR (0.43 MB per recorded second, removed however "
+        "the run ends)",
     )
     add_bag_options(p)
     p.set_defaults(func=run)
