@@ -331,3 +331,51 @@ def linearisation_holds(z, h1, R, SI_y, sd):
         if abs((z[i] - h1[i]) - p) > sd * math.sqrt(R[i, i]):
             return False
     return True
+
+
+@njit(
+    types.Tuple((_f8_1, types.boolean[::1], types.boolean))(
+        _f8_2, _i8_1, _i8_1, _i8_1, types.boolean[::1], _f8_1, types.float64
+    ),
+    **_OPTS,
+)
+def link_errors(zj, row, pa, ch, mask, lengths, tol):
+    """``screening.length_outliers``'s first part, the same bits: per link, whether both its ends
+    are usable and how far their distance in ``zj`` (rows ``row`` of the chain joints) is from its
+    length (inf where not finite, 0 where not both usable), and whether any such link is broken
+    (error not <= ``tol``)."""
+    n_l = pa.size
+    err = np.zeros(n_l)
+    both = np.zeros(n_l, dtype=np.bool_)
+    broken = False
+    for li in range(n_l):
+        if mask[pa[li]] and mask[ch[li]]:
+            both[li] = True
+            c, p = row[ch[li]], row[pa[li]]
+            d0, d1, d2 = zj[c, 0] - zj[p, 0], zj[c, 1] - zj[p, 1], zj[c, 2] - zj[p, 2]
+            e = abs(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - lengths[li])
+            if not math.isfinite(e):
+                e = np.inf
+            err[li] = e
+            if not (e <= tol):
+                broken = True
+    return err, both, broken
+
+
+@njit(types.float64(_f8_2, types.int64, types.int64, _i8_1, _i8_1, _i8_1), **_OPTS)
+def leg_side(zj, hip_left, hip_right, swap_a, swap_b, legs):
+    """``screening.leg_side`` with both hips and at least one leg pair usable."""
+    l0, l1, l2 = (
+        zj[hip_left, 0] - zj[hip_right, 0],
+        zj[hip_left, 1] - zj[hip_right, 1],
+        zj[hip_left, 2] - zj[hip_right, 2],
+    )
+    norm = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+    if not norm > 0:
+        return 0.0
+    u0, u1, u2 = l0 / norm, l1 / norm, l2 / norm
+    s = 0.0
+    for k in range(legs.size):
+        a, b = swap_a[legs[k]], swap_b[legs[k]]
+        s += (zj[a, 0] - zj[b, 0]) * u0 + (zj[a, 1] - zj[b, 1]) * u1 + (zj[a, 2] - zj[b, 2]) * u2
+    return s

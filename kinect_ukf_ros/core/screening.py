@@ -183,6 +183,9 @@ def leg_side(zj: np.ndarray, rows: MaskRows) -> float:
     0.0 without both hips or a leg pair (or with the hips on one point)."""
     if rows.hips is None or not rows.legs.size:
         return 0.0
+    if _kernels is not None:
+        ints = (np.ascontiguousarray(a, dtype=np.int64) for a in (rows.swap_a, rows.swap_b, rows.legs))
+        return _kernels.leg_side(np.ascontiguousarray(zj, dtype=float), rows.hips[0], rows.hips[1], *ints)
     lateral = zj[rows.hips[0]] - zj[rows.hips[1]]  # right hip -> left hip
     norm = _norm(lateral)
     if not norm > 0:
@@ -305,14 +308,26 @@ def length_outliers(
     out = np.zeros(len(used))
     dirs = np.full((len(used), 3), np.nan)
     result = (out, dirs) if with_directions else out
-    if not both.any():
-        return result
-    err = np.zeros(len(pa))
-    vec = np.full((len(pa), 3), np.nan)
-    vec[both] = zj[row[ch[both]]] - zj[row[pa[both]]]
-    norm = np.linalg.norm(vec, axis=1)
-    err[both] = np.abs(norm[both] - lengths_m[both])
-    err[both & ~np.isfinite(err)] = np.inf
+    if _kernels is not None:  # the same bits
+        ints = (np.ascontiguousarray(a, dtype=np.int64) for a in (row, pa, ch))
+        err, both, any_broken = _kernels.link_errors(
+            np.ascontiguousarray(zj, dtype=float),
+            *ints,
+            np.ascontiguousarray(mask, dtype=bool),
+            np.ascontiguousarray(lengths_m, dtype=float),
+            float(tol_m),
+        )
+        if not any_broken:
+            return result
+    else:
+        if not both.any():
+            return result
+        err = np.zeros(len(pa))
+        vec = np.full((len(pa), 3), np.nan)
+        vec[both] = zj[row[ch[both]]] - zj[row[pa[both]]]
+        norm = np.linalg.norm(vec, axis=1)
+        err[both] = np.abs(norm[both] - lengths_m[both])
+        err[both & ~np.isfinite(err)] = np.inf
     broken = both & ~(err <= tol_m)
     if not broken.any():
         return result
