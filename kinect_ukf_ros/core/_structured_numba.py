@@ -379,3 +379,37 @@ def leg_side(zj, hip_left, hip_right, swap_a, swap_b, legs):
         a, b = swap_a[legs[k]], swap_b[legs[k]]
         s += (zj[a, 0] - zj[b, 0]) * u0 + (zj[a, 1] - zj[b, 1]) * u1 + (zj[a, 2] - zj[b, 2]) * u2
     return s
+
+
+@njit(
+    types.Tuple((types.boolean, _f8_1))(_f8_2, _f8_2, types.float64[:, :, ::1], _f8_1, _i8_1, _i8_1, types.float64),
+    **_OPTS,
+)
+def swap_test(zj, zpj, info, d2, ra, rb, min_offset):
+    """``screening.unswap``'s prediction test of the pairs (rows ``ra``, ``rb``): whether they fit the
+    prediction far better exchanged, and the exchanged rows' squared Mahalanobis distances (rows
+    ``ra`` then ``rb``, each with the other's observation)."""
+    k = ra.size
+    d2s = np.empty(2 * k)
+    d2s_sum, d2_sum, e_ex, e_un = 0.0, 0.0, 0.0, 0.0
+    for half in range(2):
+        for i in range(k):
+            r = ra[i] if half == 0 else rb[i]
+            o = rb[i] if half == 0 else ra[i]
+            s = 0.0
+            for a in range(3):
+                t = 0.0
+                for b in range(3):
+                    t += info[r, a, b] * (zj[o, b] - zpj[r, b])
+                ea = zj[o, a] - zpj[r, a]
+                ua = zj[r, a] - zpj[r, a]
+                s += ea * t
+                e_ex += ea * ea
+                e_un += ua * ua
+            d2s[half * k + i] = s
+            d2s_sum += s
+            d2_sum += d2[r]
+    swap = d2s_sum < 0.25 * d2_sum
+    if not swap:
+        swap = e_ex < 0.25 * e_un and e_un > 2 * k * min_offset * min_offset
+    return swap, d2s

@@ -244,6 +244,17 @@ def unswap(
         swap = True
     elif zpj is None or side > SIDE_MARGIN_M:
         swap = False
+    elif _kernels is not None:
+        c = np.ascontiguousarray
+        swap, d2s_rows = _kernels.swap_test(
+            c(zj, dtype=float),
+            c(zpj, dtype=float),
+            c(info, dtype=float),
+            c(d2, dtype=float),
+            c(ra, dtype=np.int64),
+            c(rb, dtype=np.int64),
+            SWAP_MIN_OFFSET_M,
+        )
     else:
         exchanged = np.concatenate([zj[rb], zj[ra]]) - zpj[pair_rows]
         d2s_rows = mahalanobis2(exchanged, info[pair_rows])
