@@ -5,11 +5,12 @@ smoothed sit-to-stand knee is further from Vicon"): prints figures, asserts noth
     python scripts/smoother_bias.py sim 30SCS 8FUAG --seeds 1 2 3
     python scripts/smoother_bias.py uiprmd ../shared/data/uiprmd-dev --movement m05
 
-``sim``: per exercise and seed (30 s, default corruption), for raw geometry, the filter and the
-smoother: knee flexion RMSE and mean error (bias) against the truth, over all frames and where the
-true knee is below 20 deg (standing); hip flexion RMSE (the pelvis-relative DOF, as ``evaluate``
-scores it), the pelvis tilt's RMSE (``pelvis_flexion``), and the RMSE of ``hip - pelvis_flexion``
-(the thigh against the vertical, which the joints see). Means over both sides.
+``sim``: per exercise and seed (30 s, default corruption; ``--without PART``, ``--clean``), for
+raw geometry, the filter and the smoother: knee flexion RMSE and mean error (bias) against the
+truth, over all frames and where the true knee is below 20 deg (standing); hip flexion RMSE (the
+pelvis-relative DOF, as ``evaluate`` scores it), the pelvis tilt's RMSE (``pelvis_flexion``), and
+the RMSE of ``hip - pelvis_flexion`` (the thigh against the vertical, which the joints see). Means
+over both sides.
 
 ``uiprmd``: per subject, for raw, the filter and the smoother: the median over episodes (both sides)
 of the knee's RMSE and mean error against Vicon, over all frames and where Vicon's knee is below
@@ -38,15 +39,18 @@ def mean(a: np.ndarray) -> float:
     return float(np.mean(a)) if len(a) else float("nan")
 
 
-def sim(exercises, seeds) -> None:
+def sim(exercises, seeds, without=(), clean: bool = False) -> None:
     from kinect_ukf_ros.evaluation import metrics
     from kinect_ukf_ros.evaluation.compare import run_ukf
+    from kinect_ukf_ros.evaluation.corruption import CorruptionConfig
     from kinect_ukf_ros.evaluation.simulate import simulate
+
+    config = CorruptionConfig.clean() if clean else CorruptionConfig.default().without(*without)
 
     print("exercise seed method | knee RMSE, bias, bias <20 deg | hip RMSE | pelvis tilt RMSE | hip - tilt RMSE (deg)")
     for ex in exercises:
         for seed in seeds:
-            s = simulate(ex, seconds=30, seed=seed)
+            s = simulate(ex, seconds=30, seed=seed, config=config)
             idx = s.observed.frame_index
             skip = int(np.searchsorted(idx, metrics.SKIP_FRAMES))
             truth = {k: np.degrees(v[idx][skip:]) for k, v in s.truth.angles_rad.items()}
@@ -149,6 +153,8 @@ def main() -> None:
     s = sub.add_parser("sim")
     s.add_argument("exercises", nargs="+")
     s.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    s.add_argument("--without", nargs="+", default=[], help="corruption parts off (length, inferred, jitter ...)")
+    s.add_argument("--clean", action="store_true", help="no corruption: the Kinect sees the truth")
     u = sub.add_parser("uiprmd")
     u.add_argument("folder", type=Path)
     u.add_argument("--movement", default="m05")
@@ -157,7 +163,7 @@ def main() -> None:
     u.add_argument("--no-prior", action="store_true", help="angle_prior_sd_rad 100: no neutral-posture pull")
     args = p.parse_args()
     if args.what == "sim":
-        sim(args.exercises, args.seeds)
+        sim(args.exercises, args.seeds, args.without, args.clean)
     else:
         uiprmd(args.folder, args.movement, args.subjects, not args.no_limits, not args.no_prior)
 
