@@ -355,14 +355,16 @@ class FilterNode(Node):
     # -- frames --------------------------------------------------------------------------
     def _drop(self, reason: str, n: int = 1, what: str = "") -> None:
         """Count ``n`` dropped items of ``reason``; log one line now and then (DropLog), never a flood."""
+        if n <= 0:  # the usual frame: nothing dropped
+            return
         line = self._drops.add(reason, n, time.monotonic(), what)
         if line:
             self.get_logger().warning(line)
 
-    def _ahead_of_clock(self, stamp_ns: int) -> bool:
-        """True (and counted) for a frame stamped more than max_future_stamp_s ahead of this node's clock."""
+    def _ahead_of_clock(self, stamp_ns: int, now_ns: int) -> bool:
+        """True (and counted) for a frame stamped more than max_future_stamp_s ahead of this node's clock
+        (``now_ns``)."""
         max_future = float(self.get_parameter("max_future_stamp_s").value)
-        now_ns = self.get_clock().now().nanoseconds
         ahead_s = (stamp_ns - now_ns) * 1e-9
         if max_future > 0 and now_ns > 0 and ahead_s > max_future:  # now 0: sim time with no /clock yet
             self._drop("future_stamp", what=f"stamp {ahead_s:.1f} s ahead of this node's clock")
@@ -370,11 +372,13 @@ class FilterNode(Node):
         return False
 
     def _on_bodies(self, msg, info) -> None:  # msg: PointCloud2 or MarkerArray; info: message info (sequence)
-        self._drop(
-            "queue_overflow",
-            self._seq.update(drops.sequence_number(info)),
-            f"{self._input_topic} messages lost before this node took them: it is not keeping up",
-        )
+        lost = self._seq.update(drops.sequence_number(info))
+        if lost:
+            self._drop(
+                "queue_overflow",
+                lost,
+                f"{self._input_topic} messages lost before this node took them: it is not keeping up",
+            )
         self._stats["frames_in"] += 1
         if isinstance(msg, PointCloud2):
             try:
@@ -394,8 +398,9 @@ class FilterNode(Node):
         self._drop("unknown_marker", decoded.dropped_unknown_id, "markers (points) whose id is no joint")
         self._drop("nan_pose", decoded.dropped_non_finite, "markers (points) with a non-finite position")
         now = time.monotonic()
-        self._input_window.append((now, (self.get_clock().now().nanoseconds - decoded.stamp_ns) * 1e-9))
-        if self._ahead_of_clock(decoded.stamp_ns):
+        now_ns = self.get_clock().now().nanoseconds
+        self._input_window.append((now, (now_ns - decoded.stamp_ns) * 1e-9))
+        if self._ahead_of_clock(decoded.stamp_ns, now_ns):
             return
         for action, item, stamp_ns in self._screen.push(decoded.stamp_ns, decoded):
             if action == stamps.DUPLICATE:
