@@ -77,6 +77,29 @@ def clip_state(
     return x, n
 
 
+#: The knees' angular speed bound (rad/s, 860 deg/s): above the simulator's fastest knee (2MS, 14.7 rad/s;
+#: 10 rad/s clipped it and made two simulated fault recordings' worst errors 800 mm) and 2.5x the fastest
+#: knee Vicon saw in UI-PRMD (346 deg/s, hurdle step; deep squat 303, straight-leg raise 337).
+HINGE_MAX_SPEED_RAD_S = 15.0
+
+
+def clip_speed(x: np.ndarray, vel_idx: np.ndarray, max_speed: float) -> tuple[np.ndarray, int]:
+    """State ``x`` (n,) with the angular velocities at ``vel_idx`` brought within +-``max_speed``, and
+    how many were beyond it (``x`` itself when none was).
+
+    Why: a one-frame Kinect glitch that the update follows leaves the knee a velocity no knee has
+    (UI-PRMD straight-leg raise: 18 -> 82 deg in a frame, about 2000 deg/s); the next predictions carry
+    the knee on past 140 deg or to its other bound while the person's knee has not moved."""
+    v = x[vel_idx]
+    fast = np.abs(v) > max_speed
+    n = int(fast.sum())
+    if not n:
+        return x, 0
+    x = x.copy()
+    x[vel_idx] = np.clip(v, -max_speed, max_speed)
+    return x, n
+
+
 #: Hinges whose flexion can sit at its hyperextension bound in the mirror posture: (DOF, the three
 #: joints whose angle it is, the prefixes of the limb's DOFs re-anchored with it). The knees only: the
 #: elbows have the same fold, but re-anchoring them (shoulder rotation to 0 with the arms stretched

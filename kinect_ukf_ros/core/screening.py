@@ -16,6 +16,10 @@ The tests (the paper's own "future work": use the prediction to find large devia
 * **Innovation gate** (:func:`innovation_gate`): each joint's 3-D innovation against its block of
   the innovation covariance S, a chi-square threshold scaled by the joint's recent typical
   distance; a refused joint leaves the frame's update.
+* **Hinge jumps** (:func:`hinge_jumps`): a knee whose observed flexion (hip-knee-ankle) is more
+  than ``HINGE_JUMP_RAD`` per frame from the predicted one moved faster than any knee bends: of
+  the knee and ankle, the one farther from its prediction is refused (a one-frame Kinect ankle
+  flipped about the knee, UI-PRMD straight-leg raise).
 * **Limb below** (:func:`limb_below`): the joints below a refused one that moved with it are
   refused too (the limb jumped as a whole).
 * **Persistence** (:func:`release_persistent`): a joint refused for several frames in a row
@@ -36,6 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .limits import HINGES
+
 try:  # optional: the per-joint blocks' inverses and distances compiled (the "fast" extra)
     from . import _structured_numba as _kernels
 except ImportError:
@@ -54,6 +60,9 @@ LEG_KINDS = ("knee", "ankle", "foot")
 LEVEL_MEMORY_FRAMES = 15.0
 #: A joint's innovation within this cosine of its link's line counts as a slide along the link (45 deg).
 SLIDE_COS = np.cos(np.pi / 4)
+#: A knee's observed flexion this far (rad) from its predicted flexion, per frame at 30 Hz, is a jump
+#: no knee makes (1350 deg/s beyond the predicted motion; the Kinect's one-frame ankle flips read 60-100 deg).
+HINGE_JUMP_RAD = float(np.radians(45.0))
 #: An update whose NIS exceeds this many times its degrees of freedom counts as diverging.
 DIVERGENCE_NIS_RATIO = 10.0
 
@@ -82,6 +91,8 @@ class Layout:
         Each link's end joints.
     link_below : ndarray of bool, shape (n_joints, n_links)
         ``link_below[j, l]``: joint j lies below link l (link l is on j's path from the root).
+    hinges : ndarray of int, shape (n_hinges, 3)
+        (hip, knee, ankle) of each knee of the chain (``limits.HINGES``).
     """
 
     n_joints: int
@@ -92,6 +103,7 @@ class Layout:
     link_parent: np.ndarray
     link_child: np.ndarray
     link_below: np.ndarray
+    hinges: np.ndarray
 
     @classmethod
     def of_chain(cls, chain) -> Layout:
@@ -114,6 +126,9 @@ class Layout:
             link_parent=np.asarray(chain.link_parent_obs),
             link_child=np.asarray(chain.link_child_obs),
             link_below=chain.path > 0,
+            hinges=np.array(
+                [[names.index(j) for j in joints] for _, joints, _ in HINGES if all(j in names for j in joints)], int
+            ).reshape(-1, 3),
         )
 
 
@@ -413,6 +428,38 @@ def innovation_gate(d2: np.ndarray, level: np.ndarray, chi2: float) -> np.ndarra
     return ~(d2 <= chi2 * np.maximum(1.0, level / 3.0))
 
 
+def flexion(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The unsigned flexion (rad) of the hinge at ``b`` between ``a`` and ``c`` (..., 3): pi minus the
+    angle a-b-c (0 straight); NaN where two points coincide or one is not finite."""
+    u, v = a - b, c - b
+    with np.errstate(all="ignore"):
+        cos = np.sum(u * v, axis=-1) / (np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1))
+    return np.pi - np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def hinge_jumps(
+    zj: np.ndarray, zpj: np.ndarray, mask: np.ndarray, rows: MaskRows, layout: Layout, frames: int = 1
+) -> np.ndarray:
+    """Rows (n,) refused for a hinge jump: for each knee whose three joints are usable and whose
+    observed flexion (``zj`` (n, 3)) is more than ``HINGE_JUMP_RAD`` x ``frames`` from the flexion of
+    the predicted joints (``zpj``), the one of its knee and ankle farther from its prediction.
+
+    Why: at the top of a straight-leg raise the Kinect flips the ankle about the knee for a frame or
+    two (60-80 cm, the knee reading 100 deg against 20); under 2MS's loose leg table that passes the
+    chi-square gate (d2 10 against 16), and the velocity it leaves carries the knee to its bound."""
+    out = np.zeros(len(zj), bool)
+    for h in layout.hinges:
+        if not mask[h].all():
+            continue
+        r = rows.row[h]
+        jump = abs(float(flexion(*zj[r])) - float(flexion(*zpj[r])))
+        if jump > HINGE_JUMP_RAD * max(frames, 1):  # NaN (coincident points) never refuses
+            b, c = r[1], r[2]
+            far = c if np.linalg.norm(zj[c] - zpj[c]) >= np.linalg.norm(zj[b] - zpj[b]) else b
+            out[far] = True
+    return out
+
+
 def limb_below(gated: np.ndarray, y: np.ndarray, mask: np.ndarray, rows: MaskRows, layout: Layout) -> np.ndarray:
     """``gated`` (n,) plus the usable joints below a gated one that moved with it: an innovation
     (``y`` (n, 3)) within half the gated joint's own of it, for a gated joint at least
@@ -577,7 +624,7 @@ def screen(
     off = off_by > 0
     extra = length_covariance(off_by, directions, r_m2) if off.any() else None
     level, run = memory.level[mask], memory.run[mask]
-    gated = innovation_gate(d2, level, chi2)
+    gated = innovation_gate(d2, level, chi2) | hinge_jumps(zj, zpj, mask, rows, layout, frames)
     if gated.any():
         gated = limb_below(gated, zj - zpj, mask, rows, layout)
     passed = ~gated
