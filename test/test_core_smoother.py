@@ -81,13 +81,21 @@ def test_a_chains_smoother_is_filterpys_on_its_logged_moments(chain):
     f, out = run_logged(chain)
     log = f.moments
     assert len(log) == len(out) and not log.repaired_priors
-    assert [k for k in range(len(log)) if log.starts_segment(k)] == [0]
+    # One segment, split only where the filter moved its link lengths (a re-calibration is no Kalman
+    # update: nothing is smoothed across it), each segment filterpy's rts_smoother on its own.
+    starts = [k for k in range(len(log)) if log.starts_segment(k)]
+    moved = [k for k in range(1, len(out)) if out[k].length_recalibrations > out[k - 1].length_recalibrations]
+    assert starts == [0, *moved]
     n, pairs = log.n, chain_value_velocity_idx(f.chain)
     xs = np.array([log.state(k) for k in range(len(log))])
     Ps = np.array([log.covariance(k) for k in range(len(log))])
     Fs = [transition_matrix(n, pairs, log.dt(k)) for k in range(len(log))]
     Qs = [process_covariance(f._q, pairs, log.dt(k)) for k in range(len(log))]
-    ref_x, ref_P, _, _ = KalmanFilter(dim_x=n, dim_z=1).rts_smoother(xs, Ps, Fs=Fs, Qs=Qs)
+    ref_x, ref_P = np.empty_like(xs), np.empty_like(Ps)
+    for a, b in zip(starts, [*starts[1:], len(log)]):
+        ref_x[a:b], ref_P[a:b], _, _ = KalmanFilter(dim_x=n, dim_z=1).rts_smoother(
+            xs[a:b], Ps[a:b], Fs=Fs[a:b], Qs=Qs[a:b]
+        )
     got = sorted(smooth_moments(log, f.chain, f._q), key=lambda kxp: kxp[0])
     x_s = np.array([x for _, x, _ in got])
     P_s = np.array([P for _, _, P in got])

@@ -49,6 +49,11 @@ DEFAULT_LENGTHS_M = {
     "length_neck_head": 0.14,
 }
 
+#: Length re-calibration (:func:`recalibrated_lengths`): the window (s from the first calibration
+#: frame), and how far (m) the window's median must be from the calibrated length to replace it.
+RECALIBRATION_TIMES_S = (4.0, 8.0, 16.0)
+RECALIBRATION_TOL_M = 0.03
+
 #: The joints whose left->right line gives each chain's heading.
 HEADING_JOINTS = {"lower": ("hip_left", "hip_right"), "upper": ("shoulder_left", "shoulder_right")}
 
@@ -169,3 +174,43 @@ def initial_state(chain: Chain, calibration: Calibration, posture: str) -> np.nd
     return chain.make_state(
         calibration.root_position_m, np.zeros(3), angles, np.zeros_like(angles), calibration.lengths_m
     )
+
+
+def link_joint_indices(chain: Chain) -> tuple[np.ndarray, np.ndarray]:
+    """Skeleton indices (n_links,) of each link's parent and child joint, in ``chain.links`` order."""
+    return (
+        np.array([JOINT_INDEX[link.parent_joint] for link in chain.links]),
+        np.array([JOINT_INDEX[link.child_joint] for link in chain.links]),
+    )
+
+
+def tracked_lengths(links: tuple[np.ndarray, np.ndarray], positions_m: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """Observed length (m) of each link in one frame (25, 3), NaN where an end is not tracked (state 2)."""
+    a, b = links
+    ok = (states[a] == TrackingState.TRACKED) & (states[b] == TrackingState.TRACKED)
+    lengths = np.linalg.norm(positions_m[b] - positions_m[a], axis=-1)
+    return np.where(ok, lengths, np.nan)
+
+
+def recalibrated_lengths(window_m: np.ndarray, lengths_m: np.ndarray, tol_m: float = RECALIBRATION_TOL_M) -> np.ndarray:
+    """The lengths after the re-calibration window: each link's median tracked length over the
+    window (``window_m``, (frames, n_links), NaN where untracked) where that median is more than
+    ``tol_m`` from ``lengths_m`` and the link was tracked in at least half of the window's frames;
+    ``lengths_m`` elsewhere.
+
+    Why: the first second is not always the person's length (KIMORE NE_ID21: the right shank
+    0.497 m in it against 0.384 m over the recording, and 0.381 m over the first 3 s); a median
+    over a longer window is robust to that second, and a length is moved only where the two
+    disagree by more than the raw lengths' own spread could explain, so the constant-length model
+    keeps its one value for the rest of the recording."""
+    window_m = np.asarray(window_m, dtype=float)
+    out = np.array(lengths_m, dtype=float)
+    if not len(window_m):
+        return out
+    n = np.isfinite(window_m).sum(axis=0)
+    move = (2 * n >= len(window_m)) & (n > 0)
+    med = np.full(len(out), np.nan)
+    med[move] = np.nanmedian(window_m[:, move], axis=0)
+    move[move] = np.abs(med[move] - out[move]) > tol_m
+    out[move] = med[move]
+    return out

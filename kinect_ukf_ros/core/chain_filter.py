@@ -36,7 +36,8 @@ Screening (``screening.screen``, with ``gating``): left/right swaps undone (``sw
 joints that break their calibrated link lengths by more than ``gate_length_m``
 down-weighted to a variance of at least their length error squared along the broken link (flagged in
 ``gated_mask``, counted in ``downweighted_total``, not in ``n_gated``); the innovation gate
-(``gate_chi2``, relative to each joint's recent typical distance), with the limb below a
+(``gate_chi2``, relative to each joint's recent typical distance) and the hinge-jump test (a knee
+bending faster than any knee: ``screening.hinge_jumps``), with the limb below a
 refused joint and the release after ``gate_max_frames`` refusals in a row; refused joints
 leave the update (``gated_mask``, ``n_gated``). Until ``calibration_frames`` updates after
 a (re)initialisation the state is settling from a generic posture, not predicting: only
@@ -49,8 +50,13 @@ the side test for leg swaps runs, and no divergence is counted.
   motion is brought to its bound together with its angular velocity (``limits.clip_state``:
   the estimate projection of the pair with P, which takes off the velocity that carried it
   out; the covariance is left as it is). So no output frame leaves the ranges;
-  ``clipped_total`` counts the clips. A knee held at its lower (hyperextension) bound
-  while the observed joints show it bent is re-anchored (``_reanchor_held_hinges``, ``reanchors``).
+  ``clipped_total`` counts the clips. The knees' angular velocities are held within
+  ``limits.HINGE_MAX_SPEED_RAD_S`` (counted with the clips). A knee held at its lower
+  (hyperextension) bound while the observed joints show it bent is re-anchored
+  (``_reanchor_held_hinges``, ``reanchors``).
+* Link lengths: at each of ``calibration.RECALIBRATION_TIMES_S`` after the first calibration frame,
+  a length that the median of the tracked lengths so far contradicts is replaced by it
+  (``_recalibrate_lengths``, ``length_recalibrations``); constant in between.
 
 Why each of these is as it is, with its measurement: docs/decisions.md.
 """
@@ -64,16 +70,26 @@ from typing import NamedTuple
 import numpy as np
 
 from . import screening
-from .calibration import Calibration, calibrate, initial_state
+from .calibration import (
+    RECALIBRATION_TIMES_S,
+    Calibration,
+    calibrate,
+    initial_state,
+    link_joint_indices,
+    recalibrated_lengths,
+    tracked_lengths,
+)
 from .chains import Chain, get_chain
 from .counters import ChainCounters
 from .kinematics import forward_kinematics
 from .limits import (
+    HINGE_MAX_SPEED_RAD_S,
     HINGES,
     REANCHOR_FRAMES,
     REANCHOR_MIN_FLEXION_RAD,
     REANCHOR_NEAR_RAD,
     chain_bounds,
+    clip_speed,
     clip_state,
     observed_flexion,
 )
@@ -230,10 +246,12 @@ class ChainFilter:
             for d, joints, limb in HINGES
             if d in dofs
         ]
+        self._hinge_vel_idx = self.chain.vel_idx[[k for k, _, _ in self._hinges]]
         self._advance_idx = (
             np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
             np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
         )
+        self._link_joints = link_joint_indices(self.chain)
         self.profile = get_profile(profile)
         if engine not in ENGINES:
             raise ValueError(f"unknown engine {engine!r}: expected one of {', '.join(map(repr, ENGINES))}")
@@ -254,6 +272,9 @@ class ChainFilter:
         self._gate_memory = screening.GateMemory.fresh(self.chain.n_obs)
         self._bad_run = 0  # consecutive diverging frames
         self._held = np.zeros(len(self._hinges), dtype=int)  # frames (30 Hz) each hinge sat held at its bound
+        self._window_start: float | None = None  # time of the first calibration frame
+        self._length_window: list[np.ndarray] | None = []  # tracked link lengths until the last re-calibration
+        self._recalibrations_done = 0
         self.counters = ChainCounters()
         if getattr(self, "moments", None) is not None:
             self.moments.close()
@@ -339,6 +360,7 @@ class ChainFilter:
         pos = np.stack([b[1] for b in buf])
         st = np.stack([b[2] for b in buf])
         self.calibration = calibrate(self.chain, pos, st)
+        self._window_start = buf[0][0]
         self._directions = self.calibration.directions
         self._new_ukf(initial_state(self.chain, self.calibration, self.profile.initial_posture))
         out = []
@@ -494,14 +516,40 @@ class ChainFilter:
                 update = self._update(obs_pos, obs_state, mask)
         if self._bounds is not None:
             x, n_clipped = clip_state(self.chain, np.array(self.ukf.x), *self._bounds, self.ukf.P)
+            x, n_fast = clip_speed(x, self._hinge_vel_idx, HINGE_MAX_SPEED_RAD_S)
+            n_clipped += n_fast
             if n_clipped:
                 self._restore(x, np.array(self.ukf.P))
                 self.counters.clipped_total += n_clipped
             self._reanchor_held_hinges(obs_pos, mask, update)
+        if self._length_window is not None:
+            self._recalibrate_lengths(time_s, positions_m, states)
         if self.moments is not None:
             self.moments.append(self.ukf.x, self.ukf.P, dt, self._segment_start, repaired_prior)
         self._segment_start = False
         return self._result(time_s, update, diverged)
+
+    def _recalibrate_lengths(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
+        """Collect this frame's tracked link lengths; at each of ``RECALIBRATION_TIMES_S`` after the
+        first calibration frame, replace the lengths that the median of every frame so far contradicts
+        (``calibration.recalibrated_lengths``; ``length_recalibrations`` counts the links moved)."""
+        self._length_window.append(tracked_lengths(self._link_joints, positions_m, states))
+        k = self._recalibrations_done
+        if time_s - self._window_start < RECALIBRATION_TIMES_S[k] - 0.5 * FRAME_PERIOD_S:
+            return
+        self._recalibrations_done = k + 1
+        window = np.array(self._length_window)
+        if self._recalibrations_done == len(RECALIBRATION_TIMES_S):
+            self._length_window = None
+        x = np.array(self.ukf.x)
+        idx = self.chain.length_idx
+        new = recalibrated_lengths(window, x[idx])
+        moved = new != x[idx]
+        if moved.any():
+            x[idx] = new
+            self._restore(x, np.array(self.ukf.P))
+            self.counters.length_recalibrations += int(moved.sum())
+            self._segment_start = True  # not a Kalman update: the smoother starts afresh here
 
     def _reanchor_held_hinges(self, obs_pos: np.ndarray, mask: np.ndarray, update: _Update | None = None) -> None:
         """Re-anchor a leg whose knee (``limits.HINGES``) sits at its lower (hyperextension) bound while

@@ -33,6 +33,7 @@ class ChainCounters:
     clipped_total: int = _count("DOF values clipped into their anatomical range")
     iterated_updates: int = _count("updates iterated because one linearisation did not hold (ukf.iterate_update)")
     reanchors: int = _count("limbs re-anchored: a knee held at its hyperextension bound while the joints show it bent")
+    length_recalibrations: int = _count("link lengths replaced by the median of the first seconds' tracked lengths")
 
     def counts(self) -> dict[str, int]:
         """``{name: count}`` in schema order (cheaper than ``dataclasses.asdict``, which deep-copies)."""
