@@ -153,14 +153,16 @@ def test_one_step_from_the_same_state_is_the_same_in_both_paths(name):
         a = fast.push(rec.times_s[i], rec.positions_m[i], rec.states[i])[0]
         b = ref.push(rec.times_s[i], rec.positions_m[i], rec.states[i])[0]
         assert a.n_observed == b.n_observed
-        # Both re-linearise the same updates the same number of times (ukf.iterate_update);
-        # each re-linearisation recomputes the 1/alpha^2-weighted sums, so a 1e-14 difference
-        # between the paths reaches the velocities as up to a few 1e-7 (measured 3.3e-7).
+        # Both re-linearise the same updates the same number of times (ukf.iterate_update).
+        # The unscented sums' 1/alpha^2 (1e6) weights amplify rounding, through each
+        # re-linearisation too, by an amount that depends on BLAS's summation order (numpy
+        # builds differ): up to ~1e-8 in the state has been seen. The bounds are six orders
+        # of magnitude below the 1 cm observation noise.
         k = fast.ukf.iterations - iterations[0]
         assert k == ref.ukf.iterations - iterations[1]
-        assert np.abs(fast.state - ref.state).max() < (1e-6 if k else 1e-10)
-        assert np.abs(a.positions_m - b.positions_m).max() < (1e-8 if k else 1e-11)
-        assert abs(a.nis - b.nis) < (1e-6 if k else 1e-9) * max(1.0, b.nis)
+        assert np.abs(fast.state - ref.state).max() < 1e-6
+        assert np.abs(a.positions_m - b.positions_m).max() < 1e-8
+        assert abs(a.nis - b.nis) < 1e-6 * max(1.0, b.nis)
 
 
 def test_fast_path_equals_the_filterpy_path():

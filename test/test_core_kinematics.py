@@ -181,7 +181,9 @@ def test_forward_kinematics_is_batched():
     batched = forward_kinematics(chain, X, d)
     assert batched.shape == (4, 7, chain.n_obs, 3)
     one = np.array([[forward_kinematics(chain, x, d) for x in row] for row in X])
-    np.testing.assert_array_equal(batched, one)
+    # The same arithmetic, but numpy may order a stack of 3x3 products' sums differently
+    # from a single product's: equal to the last bit or two (a few 1e-16 m).
+    np.testing.assert_allclose(batched, one, rtol=0, atol=4e-15)
 
 
 @pytest.mark.parametrize("name", ["lower", "upper"])
