@@ -13,7 +13,7 @@ from kinect_ukf_ros.core.calibration import DEFAULT_LENGTHS_M
 from kinect_ukf_ros.core.chain_filter import filter_chain
 from kinect_ukf_ros.core.chains import CHAINS
 from kinect_ukf_ros.core.kinematics import forward_kinematics
-from kinect_ukf_ros.core.limits import HINGE_MAX_SPEED_RAD_S, clip_speed
+from kinect_ukf_ros.core.limits import HINGE_MAX_SPEED_RAD_S, clip_speed, observed_flexion
 from kinect_ukf_ros.core.skeleton import FRAME_PERIOD_S, N_JOINTS, TrackingState
 from kinect_ukf_ros.evaluation.synthetic import chain_directions
 
@@ -46,7 +46,7 @@ def _flipped(joints, deg, side="right"):
 def test_a_knee_that_jumps_beyond_the_bound_refuses_the_joint_that_moved():
     zp = _standing_joints()
     z = _flipped(zp, 70.0)
-    assert np.degrees(sc.flexion(*z[[J["hip_right"], J["knee_right"], J["ankle_right"]]])) == pytest.approx(70.0)
+    assert np.degrees(observed_flexion(*z[[J["hip_right"], J["knee_right"], J["ankle_right"]]])) == pytest.approx(70.0)
     refused = sc.hinge_jumps(z, zp, ALL, ROWS, LAYOUT)
     assert [LOWER.joint_names[i] for i in np.flatnonzero(refused)] == ["ankle_right"]  # the farther of knee, ankle
     # Within the bound: kept; the bound is per frame at 30 Hz, so two frames' time allows twice the angle.

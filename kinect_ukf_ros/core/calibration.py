@@ -176,16 +176,10 @@ def initial_state(chain: Chain, calibration: Calibration, posture: str) -> np.nd
     )
 
 
-def link_joint_indices(chain: Chain) -> tuple[np.ndarray, np.ndarray]:
-    """Skeleton indices (n_links,) of each link's parent and child joint, in ``chain.links`` order."""
-    return (
-        np.array([JOINT_INDEX[link.parent_joint] for link in chain.links]),
-        np.array([JOINT_INDEX[link.child_joint] for link in chain.links]),
-    )
-
-
 def tracked_lengths(links: tuple[np.ndarray, np.ndarray], positions_m: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """Observed length (m) of each link in one frame (25, 3), NaN where an end is not tracked (state 2)."""
+    """Observed length (m) of each link in one frame (joints, 3), given each link's parent and child row
+    (``links``, e.g. ``chain.link_parent_obs, chain.link_child_obs`` for the chain's joints); NaN
+    where an end is not tracked (state 2)."""
     a, b = links
     ok = (states[a] == TrackingState.TRACKED) & (states[b] == TrackingState.TRACKED)
     lengths = np.linalg.norm(positions_m[b] - positions_m[a], axis=-1)

@@ -75,7 +75,6 @@ from .calibration import (
     Calibration,
     calibrate,
     initial_state,
-    link_joint_indices,
     recalibrated_lengths,
     tracked_lengths,
 )
@@ -251,7 +250,7 @@ class ChainFilter:
             np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
             np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
         )
-        self._link_joints = link_joint_indices(self.chain)
+        self._link_joints = (self.chain.link_parent_obs, self.chain.link_child_obs)  # rows of obs_pos
         self.profile = get_profile(profile)
         if engine not in ENGINES:
             raise ValueError(f"unknown engine {engine!r}: expected one of {', '.join(map(repr, ENGINES))}")
@@ -523,17 +522,17 @@ class ChainFilter:
                 self.counters.clipped_total += n_clipped
             self._reanchor_held_hinges(obs_pos, mask, update)
         if self._length_window is not None:
-            self._recalibrate_lengths(time_s, positions_m, states)
+            self._recalibrate_lengths(time_s, obs_pos, obs_state)
         if self.moments is not None:
             self.moments.append(self.ukf.x, self.ukf.P, dt, self._segment_start, repaired_prior)
         self._segment_start = False
         return self._result(time_s, update, diverged)
 
-    def _recalibrate_lengths(self, time_s: float, positions_m: np.ndarray, states: np.ndarray) -> None:
+    def _recalibrate_lengths(self, time_s: float, obs_pos: np.ndarray, obs_state: np.ndarray) -> None:
         """Collect this frame's tracked link lengths; at each of ``RECALIBRATION_TIMES_S`` after the
         first calibration frame, replace the lengths that the median of every frame so far contradicts
         (``calibration.recalibrated_lengths``; ``length_recalibrations`` counts the links moved)."""
-        self._length_window.append(tracked_lengths(self._link_joints, positions_m, states))
+        self._length_window.append(tracked_lengths(self._link_joints, obs_pos, obs_state))
         k = self._recalibrations_done
         if time_s - self._window_start < RECALIBRATION_TIMES_S[k] - 0.5 * FRAME_PERIOD_S:
             return

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .limits import HINGES
+from .limits import HINGES, observed_flexion
 
 try:  # optional: the per-joint blocks' inverses and distances compiled (the "fast" extra)
     from . import _structured_numba as _kernels
@@ -428,15 +428,6 @@ def innovation_gate(d2: np.ndarray, level: np.ndarray, chi2: float) -> np.ndarra
     return ~(d2 <= chi2 * np.maximum(1.0, level / 3.0))
 
 
-def flexion(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """The unsigned flexion (rad) of the hinge at ``b`` between ``a`` and ``c`` (..., 3): pi minus the
-    angle a-b-c (0 straight); NaN where two points coincide or one is not finite."""
-    u, v = a - b, c - b
-    with np.errstate(all="ignore"):
-        cos = np.sum(u * v, axis=-1) / (np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1))
-    return np.pi - np.arccos(np.clip(cos, -1.0, 1.0))
-
-
 def hinge_jumps(
     zj: np.ndarray, zpj: np.ndarray, mask: np.ndarray, rows: MaskRows, layout: Layout, frames: int = 1
 ) -> np.ndarray:
@@ -452,10 +443,10 @@ def hinge_jumps(
         if not mask[h].all():
             continue
         r = rows.row[h]
-        jump = abs(float(flexion(*zj[r])) - float(flexion(*zpj[r])))
+        jump = abs(observed_flexion(*zj[r]) - observed_flexion(*zpj[r]))
         if jump > HINGE_JUMP_RAD * max(frames, 1):  # NaN (coincident points) never refuses
             b, c = r[1], r[2]
-            far = c if np.linalg.norm(zj[c] - zpj[c]) >= np.linalg.norm(zj[b] - zpj[b]) else b
+            far = c if _norm(zj[c] - zpj[c]) >= _norm(zj[b] - zpj[b]) else b
             out[far] = True
     return out
 
