@@ -372,13 +372,11 @@ class FilterNode(Node):
         return False
 
     def _on_bodies(self, msg, info) -> None:  # msg: PointCloud2 or MarkerArray; info: message info (sequence)
-        lost = self._seq.update(drops.sequence_number(info))
-        if lost:
-            self._drop(
-                "queue_overflow",
-                lost,
-                f"{self._input_topic} messages lost before this node took them: it is not keeping up",
-            )
+        self._drop(
+            "queue_overflow",
+            self._seq.update(drops.sequence_number(info)),
+            f"{self._input_topic} messages lost before this node took them: it is not keeping up",
+        )
         self._stats["frames_in"] += 1
         if isinstance(msg, PointCloud2):
             try:
