@@ -37,3 +37,26 @@ def test_a_non_finite_angle_spoils_the_joints_below_it():
     bad = np.isnan(kinematics.forward_kinematics(chain, x, d)).any(axis=1)
     assert bad.any() and not bad[0]  # the root is where it is
     assert np.isnan(kinematics.forward_kinematics_numpy(chain, x, d))[bad].all()
+
+
+@pytest.mark.parametrize("name", ["lower", "upper"])
+def test_states_that_share_blocks_with_the_first_give_their_own_bits(name):
+    """Sigma points move few blocks each: a block the first state shares (down to the sign of a
+    zero angle) reuses its frame, and every state still gets the bits it gets alone."""
+    chain = CHAINS[name]
+    rng = np.random.default_rng(6)
+    x0 = rng.normal(scale=0.6, size=chain.n)
+    x0[chain.length_idx] = rng.uniform(0.05, 0.5, size=len(chain.length_idx))
+    x0[chain.angle_idx[0]] = 0.0
+    x = np.repeat(x0[None], 2 * len(chain.angle_idx) + 3, axis=0)
+    for k, i in enumerate(chain.angle_idx):  # each later angle moved, as the sigma points' triangular spread does
+        x[1 + k, chain.angle_idx[k:]] += 1e-3 * (k + 1)
+        x[1 + len(chain.angle_idx) + k, i] = x0[i]  # unchanged
+    x[-2, chain.angle_idx[0]] = -0.0  # the same value, the other zero
+    x[-1, chain.length_idx] *= 1.5
+    d = chain_directions(name)
+    batch = kinematics.forward_kinematics(chain, x, d)
+    for s in range(len(x)):
+        alone = kinematics.forward_kinematics(chain, x[s], d)
+        assert np.array_equal(batch[s], alone) and np.array_equal(np.signbit(batch[s]), np.signbit(alone)), s
+    np.testing.assert_allclose(batch, kinematics.forward_kinematics_numpy(chain, x, d), rtol=0, atol=1e-14)
