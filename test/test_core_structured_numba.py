@@ -127,3 +127,42 @@ def test_compiled_and_numpy_paths_agree_over_whole_recordings(chain, numpy_path)
         for attr in ("gated_mask", "swapped", "n_observed", "diverged"):
             assert [getattr(a, attr) for a in fast] == [getattr(b, attr) for b in ref], attr
         assert fast[-1].iterated_updates == ref[-1].iterated_updates
+
+
+def test_the_fused_step_kernels_give_the_bits_of_their_parts():
+    """predict_draw, observe and update_check are the kernels they chain, in one call each."""
+    from kinect_ukf_ros.core.chains import CHAINS
+    from kinect_ukf_ros.evaluation.synthetic import chain_directions
+
+    chain = CHAINS["lower"]
+    rng = np.random.default_rng(7)
+    n = chain.n
+    x = rng.normal(scale=0.3, size=n)
+    x[chain.length_idx] = rng.uniform(0.1, 0.5, size=len(chain.length_idx))
+    P, Q = 1e-3 * _covariance(rng, n), 1e-4 * _covariance(rng, n)
+    pos = np.concatenate([np.arange(3), chain.angle_idx]).astype(np.int64)
+    vel = np.concatenate([np.arange(3, 6), chain.vel_idx]).astype(np.int64)
+    u = StructuredUKF(x, P, structured_ukf.observed_state_idx(chain))
+    args = (u._perm, u._unperm, u._obs64, u._spread)
+    fused = nb.predict_draw(x, P, Q, pos, vel, 1 / 30, *args)
+    x1, P1 = nb.predict(x, P, Q, pos, vel, 1 / 30)
+    parts = (x1, P1, *nb.draw(x1, P1, *args))
+    assert all(np.array_equal(a, b) for a, b in zip(fused, parts))
+    sig, Lx = fused[2], fused[4]
+    joints = np.array([0, 2, 3, 5, 8], dtype=np.int64)
+    kin = (*kinematics.kernel_arguments(chain, chain_directions("lower")), joints)
+    R = np.diag(np.full(3 * joints.size, 1e-4))
+    h, zp, S = nb.observe(sig, *kin, u._Wm, u._Wc, R)
+    h_ref = kinematics.forward_kinematics(chain, sig, kin[4])[:, joints].reshape(len(sig), -1)
+    assert np.array_equal(h, h_ref)
+    assert all(np.array_equal(a, b) for a, b in zip((zp, S), nb.unscented(h_ref, u._Wm, u._Wc, R)))
+    max_step = np.full(n, np.inf)
+    max_step[chain.angle_idx] = np.pi
+    for z in (zp + 0.01 * rng.normal(size=zp.size), zp + 0.3 * rng.normal(size=zp.size), zp.copy()):
+        out = nb.update_check(x1, P1, Lx, h, zp, S, z, float(u._Wc[1]), max_step, 1e-4, R, 3.0, *kin)
+        ref = nb.update(x1, P1, Lx, h, zp, S, z, float(u._Wc[1]))
+        assert all(np.array_equal(a, b) for a, b in zip(out[:6], ref))
+        moved, too_far = nb.step_sizes(ref[0], x1, max_step, 1e-4)
+        h1 = kinematics.forward_kinematics(chain, ref[0], kin[4])[joints].ravel()
+        holds = not moved or (not too_far and nb.linearisation_holds(z, h1, R, ref[3], 3.0))
+        assert out[6] == holds

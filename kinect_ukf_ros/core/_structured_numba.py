@@ -18,6 +18,8 @@ import math
 import numpy as np
 from numba import njit, types
 
+from ._kinematics_numba import forward_kinematics_kernel
+
 _f8_1 = types.float64[::1]
 _f8_2 = types.float64[:, ::1]
 _f8_2_ro = types.Array(types.float64, 2, "C", readonly=True)
@@ -413,3 +415,113 @@ def swap_test(zj, zpj, info, d2, ra, rb, min_offset):
     if not swap:
         swap = e_ex < 0.25 * e_un and e_un > 2 * k * min_offset * min_offset
     return swap, d2s
+
+
+# -- The step's kernels fused: one call each for the prediction and its sigma points, the observation of
+# the sigma points and its unscented transform, and the update with iterate_update's two tests. Each is
+# the kernels above in sequence (the same bits as calling them one by one from Python).
+
+#: The types of ``kinematics.kernel_arguments``, as ``forward_kinematics_kernel`` takes them.
+_FK_TABLES = (types.int64[:, ::1], _f8_2, _i8_1, _i8_1, _f8_2, _i8_1, _f8_2)
+
+
+@njit(
+    [
+        types.Tuple((_f8_1, _f8_2, _f8_2, _f8_2, _f8_2, types.boolean))(
+            _f8_1, _f8_2, q, _i8_1, _i8_1, types.float64, _i8_1, _i8_1, _i8_1, types.float64
+        )
+        for q in (_f8_2, _f8_2_ro)
+    ],
+    **_OPTS,
+)
+def predict_draw(x, P, Q, pos, vel, dt, perm, unperm, obs, c):
+    """:func:`predict`, then :func:`draw` of its result: ``(x, P, sigmas, U, Lx, ok)``."""
+    x1, P1 = predict(x, P, Q, pos, vel, dt)
+    sig, U, Lx, ok = draw(x1, P1, perm, unperm, obs, c)
+    return x1, P1, sig, U, Lx, ok
+
+
+@njit(cache=True, nogil=True)
+def _joint_rows(pos, joints):
+    """Rows ``joints`` of joint positions ``pos`` (S, O, 3), flattened: (S, 3 len(joints)), the
+    observation function's layout (``ChainFilter._hx``)."""
+    n_s, k = pos.shape[0], joints.size
+    h = np.empty((n_s, 3 * k))
+    for s in range(n_s):
+        for a in range(k):
+            for i in range(3):
+                h[s, 3 * a + i] = pos[s, joints[a], i]
+    return h
+
+
+@njit(
+    types.Tuple((_f8_2, _f8_1, _f8_2))(_f8_2, *_FK_TABLES, _i8_1, _f8_1, _f8_1, _f8_2),
+    **_OPTS,
+)
+def observe(sig, axis_index, axis_sign, block_parent, link_block, directions, length_idx, path, joints, Wm, Wc, R):
+    """The sigma points ``sig`` through the forward kinematics of the chain joints ``joints``, and
+    their :func:`unscented` transform: ``(h, z_pred, S)``."""
+    pos = forward_kinematics_kernel(sig, axis_index, axis_sign, block_parent, link_block, directions, length_idx, path)
+    h = _joint_rows(pos, joints)
+    zp, S = unscented(h, Wm, Wc, R)
+    return h, zp, S
+
+
+@njit(
+    types.Tuple((_f8_1, _f8_2, types.float64, _f8_1, _f8_1, types.boolean, types.boolean))(
+        _f8_1,
+        _f8_2,
+        _f8_2,
+        _f8_2,
+        _f8_1,
+        _f8_2,
+        _f8_1,
+        types.float64,
+        _f8_1,
+        types.float64,
+        _f8_2,
+        types.float64,
+        *_FK_TABLES,
+        _i8_1,
+    ),
+    **_OPTS,
+)
+def update_check(
+    x,
+    P,
+    Lx,
+    h,
+    zp,
+    S,
+    z,
+    w,
+    max_step,
+    small,
+    R,
+    sd,
+    axis_index,
+    axis_sign,
+    block_parent,
+    link_block,
+    directions,
+    length_idx,
+    path,
+    joints,
+):
+    """:func:`update`, then ``StructuredUKF._one_step_holds`` on its posterior (:func:`step_sizes`;
+    where a rotation moved but none too far, :func:`linearisation_holds` at the forward kinematics
+    of the joints ``joints``): ``(x, P, nis, S^-1 y, y, ok, holds)``."""
+    x1, P1, nis, si_y, y, ok = update(x, P, Lx, h, zp, S, z, w)
+    holds = False
+    if ok:
+        moved, too_far = step_sizes(x1, x, max_step, small)
+        if not moved:
+            holds = True
+        elif not too_far:
+            x2 = np.empty((1, x1.size))
+            x2[0] = x1
+            pos = forward_kinematics_kernel(
+                x2, axis_index, axis_sign, block_parent, link_block, directions, length_idx, path
+            )
+            holds = linearisation_holds(z, _joint_rows(pos, joints)[0], R, si_y, sd)
+    return x1, P1, nis, si_y, y, ok, holds

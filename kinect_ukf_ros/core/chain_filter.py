@@ -80,7 +80,7 @@ from .calibration import (
 )
 from .chains import Chain, get_chain
 from .counters import ChainCounters
-from .kinematics import forward_kinematics
+from .kinematics import forward_kinematics, kernel_arguments
 from .limits import (
     HINGE_MAX_SPEED_RAD_S,
     HINGES,
@@ -267,6 +267,7 @@ class ChainFilter:
         self._last_time: float | None = None
         self._last_seen: float | None = None
         self._directions: np.ndarray | None = None  # fixed-link directions, from the calibration
+        self._fk_args: tuple | None = None  # the compiled forward kinematics' arguments (kinematics.kernel_arguments)
         self._updates_since_init = 0
         self._gate_memory = screening.GateMemory.fresh(self.chain.n_obs)
         self._bad_run = 0  # consecutive diverging frames
@@ -361,6 +362,7 @@ class ChainFilter:
         self.calibration = calibrate(self.chain, pos, st)
         self._window_start = buf[0][0]
         self._directions = self.calibration.directions
+        self._fk_args = kernel_arguments(self.chain, self._directions)
         self._new_ukf(initial_state(self.chain, self.calibration, self.profile.initial_posture))
         out = []
         for t, p, s in buf:
@@ -672,9 +674,17 @@ class ChainFilter:
 
     def _hx(self, joints: np.ndarray):
         """The observation function of the ``joints`` (a mask): states (..., n) -> their
-        positions, flattened (..., 3 n_joints) (the engines' ``hx``)."""
+        positions, flattened (..., 3 n_joints) (the engines' ``hx``). Where the forward kinematics
+        is compiled, ``hx.kinematics`` holds its arguments after the states and the joints' indices,
+        for an engine that runs it within its own compiled step (the same numbers)."""
         chain, directions = self.chain, self._directions
-        return lambda x: forward_kinematics(chain, x, directions)[..., joints, :].reshape(*x.shape[:-1], -1)
+
+        def hx(x):
+            return forward_kinematics(chain, x, directions)[..., joints, :].reshape(*x.shape[:-1], -1)
+
+        if self._fk_args is not None:
+            hx.kinematics = (*self._fk_args, np.flatnonzero(joints))
+        return hx
 
     def _rows(self, mask: np.ndarray) -> screening.MaskRows:
         """The rows of a usable-joint mask (cached: a chain meets few masks)."""

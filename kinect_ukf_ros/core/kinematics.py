@@ -166,6 +166,15 @@ def forward_kinematics_numpy(chain: Chain, x: np.ndarray, directions: np.ndarray
     return pos.reshape(x.shape[:-1] + (chain.n_obs, 3))
 
 
+def kernel_arguments(chain: Chain, directions: np.ndarray) -> tuple | None:
+    """The compiled forward kinematics' arguments after the states (the chain's tables and its link
+    ``directions``), for a compiled caller that runs it itself (``StructuredUKF``); None without numba."""
+    if _kernel is None:
+        return None
+    t = _tables(chain)
+    return t[0], t[1], t[2], t[3], np.ascontiguousarray(directions, dtype=float), t[4], t[5]
+
+
 def _tables(chain: Chain) -> tuple:
     """The chain's index tables in the dtypes the kernel is compiled for (cached on the chain)."""
     t = getattr(chain, "_fk_tables", None)

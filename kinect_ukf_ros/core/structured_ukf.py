@@ -90,7 +90,9 @@ class StructuredUKF:
         # Spread of the full-state filter: (lambda + n) = alpha^2 (n + kappa), in n_o dimensions.
         self.w = MerweWeights(n_o, alpha=ALPHA * np.sqrt((n + KAPPA) / (n_o + KAPPA)), beta=BETA, kappa=KAPPA)
         self._Wm, self._Wc = self.w.Wm, self.w.Wc
+        self._w1 = float(self._Wc[1])  # the weight of every non-centre point
         self._c2 = self.w.lambda_ + n_o  # squared spread: offsets are sqrt(c2) * rows of chol(P_oo)
+        self._spread = float(np.sqrt(self._c2))
         self.sqrt = CholeskyRepair()  # its count: repairs of P (see redraw)
         self.sqrt.count = repairs
         self._perm = np.concatenate([self.obs_idx, np.setdiff1d(np.arange(n), self.obs_idx)]).astype(np.int64)
@@ -115,8 +117,15 @@ class StructuredUKF:
         times the states ``vel`` to the states ``pos`` (``ChainFilter._transition``'s)."""
         advance = getattr(fx, "advance", None)
         if self._nb is not None and advance is not None:
-            self.x, self.P = self._nb.predict(_c(self.x), _c(self.P), _c(Q), advance[0], advance[1], advance[2])
-            self.redraw()
+            pos, vel, dt = advance
+            x, P, sig, U, Lx, ok = self._nb.predict_draw(
+                _c(self.x), _c(self.P), _c(Q), pos, vel, dt, self._perm, self._unperm, self._obs64, self._spread
+            )
+            self.x, self.P = x, P
+            if ok:
+                self.sigmas, self._U, self._Lx = sig, U, Lx
+            else:
+                self._redraw_numpy()
             return
         self.x = fx(self.x)
         P = fx(fx(self.P).T) + Q
@@ -134,6 +143,10 @@ class StructuredUKF:
         and the repair counted."""
         if self._nb is not None and self._redraw_compiled():
             return
+        self._redraw_numpy()
+
+    def _redraw_numpy(self) -> None:
+        """:meth:`redraw` in numpy (and where the compiled kernel found P not positive definite)."""
         o, n_o = self.obs_idx, self.obs_idx.size
         Pp = self.P[self._perm_ix]
         L = None
@@ -161,7 +174,7 @@ class StructuredUKF:
         """:meth:`redraw` by the compiled kernel; False (nothing changed) where P is not positive
         definite, for the numpy path to repair and count it as it would."""
         self.x, self.P = _c(self.x), _c(self.P)
-        sig, U, Lx, ok = self._nb.draw(self.x, self.P, self._perm, self._unperm, self._obs64, np.sqrt(self._c2))
+        sig, U, Lx, ok = self._nb.draw(self.x, self.P, self._perm, self._unperm, self._obs64, self._spread)
         if ok:
             self.sigmas, self._U, self._Lx = sig, U, Lx
         return ok
@@ -169,6 +182,9 @@ class StructuredUKF:
     def predict_observation(self, R: np.ndarray, hx: Callable[[np.ndarray], np.ndarray]):
         """The sigma points through ``hx`` (batched, full state vectors) and their unscented
         transform. Returns ``(h (2 n_o + 1, m), z_pred (m,), S (m, m))``, S including ``R``."""
+        kinematics = getattr(hx, "kinematics", None)
+        if self._nb is not None and kinematics is not None:
+            return self._nb.observe(self.sigmas, *kinematics, self._Wm, self._Wc, _c(R))
         h = hx(self.sigmas)
         if self._nb is not None:
             h = _c(h)
@@ -208,13 +224,36 @@ class StructuredUKF:
     def _update_compiled(self, z, R, hx, h, zp, S) -> bool:
         """:meth:`update` by the compiled kernel; False (nothing changed) where S is not positive
         definite, for the numpy path to take the step as it would."""
-        x1, P1, nis, SI_y, y, ok = self._nb.update(
-            _c(self.x), _c(self.P), _c(self._Lx), _c(h), _c(zp), _c(S), _c(z), float(self._Wc[1])
-        )
+        kinematics = getattr(hx, "kinematics", None)
+        x_prior, P_prior = _c(self.x), _c(self.P)
+        if kinematics is not None and self.max_step is not None:  # the update and _one_step_holds in one call
+            R = _c(R)
+            x1, P1, nis, SI_y, y, ok, holds = self._nb.update_check(
+                x_prior,
+                P_prior,
+                _c(self._Lx),
+                _c(h),
+                _c(zp),
+                _c(S),
+                _c(z),
+                self._w1,
+                _c(self.max_step),
+                SMALL_STEP_RAD,
+                R,
+                ITERATE_SD,
+                *kinematics,
+            )
+        else:
+            x1, P1, nis, SI_y, y, ok = self._nb.update(
+                x_prior, P_prior, _c(self._Lx), _c(h), _c(zp), _c(S), _c(z), self._w1
+            )
+            holds = None
         if not ok:
             return False
         x, k = x1, 0
-        if self.iterate and hx is not None and not self._one_step_holds(x1, z, R, hx, SI_y):
+        if holds is None and self.iterate and hx is not None:
+            holds = self._one_step_holds(x1, z, R, hx, SI_y)
+        if self.iterate and hx is not None and not holds:
             x, K, S_k, nis_k, k = iterate_update(
                 self.x, self.P, z, R, hx, self._lineariser(R, hx), (x1, None, S, y, nis), self.max_step, SI_y=SI_y
             )
