@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from kinect_ukf_ros.config import load_limits, load_profile
-from kinect_ukf_ros.core import kinematics, screening, structured_ukf
+from kinect_ukf_ros.core import calibration, chain_filter, kinematics, screening, structured_ukf
 from kinect_ukf_ros.core.chain_filter import filter_chain
 from kinect_ukf_ros.core.structured_ukf import StructuredUKF
 from kinect_ukf_ros.core.ukf import linear_update, unscented_transform
@@ -32,6 +32,8 @@ def numpy_path(monkeypatch):
     def switch_off():
         monkeypatch.setattr(structured_ukf, "_kernels", None)
         monkeypatch.setattr(screening, "_kernels", None)
+        monkeypatch.setattr(calibration, "_kernels", None)
+        monkeypatch.setattr(chain_filter, "_kernels", None)
         monkeypatch.setattr(kinematics, "_kernel", None)
 
     return switch_off
@@ -166,3 +168,53 @@ def test_the_fused_step_kernels_give_the_bits_of_their_parts():
         h1 = kinematics.forward_kinematics(chain, ref[0], kin[4])[joints].ravel()
         holds = not moved or (not too_far and nb.linearisation_holds(z, h1, R, ref[3], 3.0))
         assert out[6] == holds
+
+
+def test_the_per_frame_checks_agree_with_their_numpy_versions(monkeypatch):
+    """hinge_jumps, tracked_lengths, within_limits and all_finite against the numpy code they skip."""
+    from kinect_ukf_ros.core.chains import CHAINS
+    from kinect_ukf_ros.core.limits import chain_bounds, clip_speed, clip_state
+
+    chain = CHAINS["lower"]
+    layout = screening.Layout.of_chain(chain)
+    rng = np.random.default_rng(8)
+    n_j = chain.n_obs
+    lo, hi = chain_bounds(chain, load_limits())
+    vel_idx = chain.vel_idx[:2].astype(np.int64)
+    for trial in range(300):
+        mask = rng.random(n_j) > 0.15
+        rows = screening.MaskRows.of_mask(layout, mask)
+        n = int(mask.sum())
+        zpj = rng.normal(scale=0.5, size=(n, 3))
+        zj = zpj + rng.normal(scale=0.02 if trial % 2 else 0.4, size=(n, 3))
+        if trial % 7 == 0 and n:
+            zj[0] = np.nan
+        states = rng.integers(0, 3, size=n_j)
+        pos = rng.normal(size=(n_j, 3))
+        links = (chain.link_parent_obs, chain.link_child_obs)
+        x = np.zeros(chain.n)
+        x[chain.angle_idx] = rng.uniform(lo.clip(-3, 3), hi.clip(-3, 3)) + (rng.random(len(lo)) < 0.05)
+        x[chain.vel_idx] = rng.normal(scale=8.0, size=len(chain.vel_idx))
+        P = np.eye(chain.n)
+        if trial % 11 == 0:
+            P[3, 4] = np.inf
+        fast = (
+            screening.hinge_jumps(zj, zpj, mask, rows, layout, 1 + trial % 3),
+            calibration.tracked_lengths(links, pos, states),
+            nb.within_limits(x, chain.angle_idx.astype(np.int64), lo, hi, vel_idx, 15.0),
+            chain_filter.ChainFilter._finite(x, P),
+        )
+        monkeypatch.setattr(screening, "_kernels", None)
+        monkeypatch.setattr(calibration, "_kernels", None)
+        monkeypatch.setattr(chain_filter, "_kernels", None)
+        unchanged = clip_state(chain, x, lo, hi, P)[1] == 0 and clip_speed(x, vel_idx, 15.0)[1] == 0
+        ref = (
+            screening.hinge_jumps(zj, zpj, mask, rows, layout, 1 + trial % 3),
+            calibration.tracked_lengths(links, pos, states),
+            unchanged,
+            chain_filter.ChainFilter._finite(x, P),
+        )
+        monkeypatch.undo()
+        assert np.array_equal(fast[0], ref[0]), trial
+        np.testing.assert_array_equal(fast[1], ref[1])  # the same bits (NaN where untracked)
+        assert fast[2:] == ref[2:], trial

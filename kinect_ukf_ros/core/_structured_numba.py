@@ -525,3 +525,91 @@ def update_check(
             )
             holds = linearisation_holds(z, _joint_rows(pos, joints)[0], R, si_y, sd)
     return x1, P1, nis, si_y, y, ok, holds
+
+
+# -- Screening and the chain filter's per-frame arithmetic.
+
+
+@njit(cache=True, nogil=True)
+def _flexion(p, ra, rb, rc):
+    """``limits.observed_flexion`` of rows ``ra``, ``rb``, ``rc`` of ``p`` (n, 3)."""
+    u0, u1, u2 = p[ra, 0] - p[rb, 0], p[ra, 1] - p[rb, 1], p[ra, 2] - p[rb, 2]
+    v0, v1, v2 = p[rc, 0] - p[rb, 0], p[rc, 1] - p[rb, 1], p[rc, 2] - p[rb, 2]
+    nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    nv = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if not (math.isfinite(nu) and math.isfinite(nv) and nu > 0 and nv > 0):
+        return np.nan
+    cos = (u0 * v0 + u1 * v1 + u2 * v2) / (nu * nv)
+    if cos > 1.0:
+        cos = 1.0
+    elif cos < -1.0:
+        cos = -1.0
+    return np.pi - math.acos(cos)
+
+
+@njit(cache=True, nogil=True)
+def _offset(zj, zpj, r):
+    """The distance of row ``r`` of ``zj`` from its prediction ``zpj``."""
+    d0, d1, d2 = zj[r, 0] - zpj[r, 0], zj[r, 1] - zpj[r, 1], zj[r, 2] - zpj[r, 2]
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@njit(types.boolean[::1](_f8_2, _f8_2, types.boolean[::1], _i8_1, types.int64[:, ::1], types.float64), **_OPTS)
+def hinge_jumps(zj, zpj, mask, row, hinges, limit):
+    """``screening.hinge_jumps``: the rows refused for a knee whose observed flexion (``zj``) is
+    more than ``limit`` from the predicted joints' (``zpj``), the farther of its knee and ankle;
+    ``hinges`` (k, 3) the (hip, knee, ankle) chain joints, ``row`` each chain joint's row."""
+    out = np.zeros(zj.shape[0], dtype=np.bool_)
+    for k in range(hinges.shape[0]):
+        a, b, c = hinges[k, 0], hinges[k, 1], hinges[k, 2]
+        if not (mask[a] and mask[b] and mask[c]):
+            continue
+        ra, rb, rc = row[a], row[b], row[c]
+        jump = abs(_flexion(zj, ra, rb, rc) - _flexion(zpj, ra, rb, rc))
+        if jump > limit:  # NaN (coincident points) never refuses
+            out[rc if _offset(zj, zpj, rc) >= _offset(zj, zpj, rb) else rb] = True
+    return out
+
+
+@njit(_f8_1(_f8_2, _i8_1, _i8_1, _i8_1, types.int64), **_OPTS)
+def tracked_lengths(positions, states, a, b, tracked):
+    """``calibration.tracked_lengths``: the distance of rows ``b`` from rows ``a`` of ``positions``
+    (n, 3) where both ends have the state ``tracked``, NaN elsewhere."""
+    out = np.empty(a.size)
+    for li in range(a.size):
+        p, c = a[li], b[li]
+        if states[p] == tracked and states[c] == tracked:
+            d0 = positions[c, 0] - positions[p, 0]
+            d1 = positions[c, 1] - positions[p, 1]
+            d2 = positions[c, 2] - positions[p, 2]
+            out[li] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        else:
+            out[li] = np.nan
+    return out
+
+
+@njit(types.boolean(_f8_1, _i8_1, _f8_1, _f8_1, _i8_1, types.float64), **_OPTS)
+def within_limits(x, angle_idx, lo, hi, vel_idx, max_speed):
+    """No angle of ``x`` below ``lo`` or above ``hi`` and no velocity ``vel_idx`` beyond
+    ``max_speed`` in size: ``limits.clip_state`` and ``clip_speed`` would change nothing."""
+    for i in range(angle_idx.size):
+        a = x[angle_idx[i]]
+        if a < lo[i] or a > hi[i]:
+            return False
+    for i in range(vel_idx.size):
+        if abs(x[vel_idx[i]]) > max_speed:
+            return False
+    return True
+
+
+@njit(types.boolean(_f8_1, _f8_2), **_OPTS)
+def all_finite(x, P):
+    """Every entry of ``x`` and ``P`` finite."""
+    for i in range(x.size):
+        if not math.isfinite(x[i]):
+            return False
+    for i in range(P.shape[0]):
+        for j in range(P.shape[1]):
+            if not math.isfinite(P[i, j]):
+                return False
+    return True

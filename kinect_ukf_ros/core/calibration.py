@@ -27,6 +27,13 @@ import numpy as np
 from .chains import Chain
 from .skeleton import JOINT_INDEX, TrackingState
 
+try:  # optional: the per-frame tracked lengths compiled (the "fast" extra)
+    from . import _structured_numba as _kernels
+except ImportError:
+    _kernels = None
+
+_TRACKED = int(TrackingState.TRACKED)
+
 #: Generic adult link lengths (m), used only for links never observed during calibration.
 DEFAULT_LENGTHS_M = {
     "length_spine_base_hip_right": 0.085,
@@ -181,6 +188,11 @@ def tracked_lengths(links: tuple[np.ndarray, np.ndarray], positions_m: np.ndarra
     (``links``, e.g. ``chain.link_parent_obs, chain.link_child_obs`` for the chain's joints); NaN
     where an end is not tracked (state 2)."""
     a, b = links
+    if _kernels is not None:  # the same bits
+        c = np.ascontiguousarray
+        return _kernels.tracked_lengths(
+            c(positions_m, dtype=float), c(states, dtype=np.int64), c(a, dtype=np.int64), c(b, dtype=np.int64), _TRACKED
+        )
     ok = (states[a] == TrackingState.TRACKED) & (states[b] == TrackingState.TRACKED)
     lengths = np.linalg.norm(positions_m[b] - positions_m[a], axis=-1)
     return np.where(ok, lengths, np.nan)

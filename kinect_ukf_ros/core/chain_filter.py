@@ -98,6 +98,11 @@ from .smoother import MomentLog, smooth_results
 from .structured_ukf import StructuredUKF, observed_state_idx
 from .ukf import BatchedUKF, Engine, FilterpyUKF
 
+try:  # optional: the per-frame checks compiled (the "fast" extra)
+    from . import _structured_numba as _kernels
+except ImportError:
+    _kernels = None
+
 #: UKF engines by name, each a factory ``(chain, x0, P0, repairs) -> Engine`` (``ukf.Engine``): the
 #: structured one (exact linear predict, sigma points over the observed states), the full-state
 #: batched one, and the stock-filterpy reference.
@@ -108,6 +113,8 @@ ENGINES: dict[str, Callable[[Chain, np.ndarray, np.ndarray, int], Engine]] = {
 }
 
 ROOT = JOINT_INDEX["spine_base"]
+#: The tracking states as plain ints (an enum member's attribute look-up is a Python call per frame).
+_NOT_TRACKED, _INFERRED = int(TrackingState.NOT_TRACKED), int(TrackingState.INFERRED)
 #: DOFs the joint positions barely observe (see ``_set_noise``).
 PELVIS_TILT_DOFS = ("pelvis_flexion", "pelvis_abduction")
 TWIST_DOFS = (
@@ -245,7 +252,8 @@ class ChainFilter:
             for d, joints, limb in HINGES
             if d in dofs
         ]
-        self._hinge_vel_idx = self.chain.vel_idx[[k for k, _, _ in self._hinges]]
+        self._hinge_vel_idx = self.chain.vel_idx[[k for k, _, _ in self._hinges]].astype(np.int64)
+        self._angle_idx = self.chain.angle_idx.astype(np.int64)
         self._advance_idx = (
             np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
             np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
@@ -326,7 +334,7 @@ class ChainFilter:
     # -- internals ----------------------------------------------------------------------
     @staticmethod
     def _usable_root(positions_m: np.ndarray, states: np.ndarray) -> bool:
-        return bool(states[ROOT] > TrackingState.NOT_TRACKED and np.isfinite(positions_m[ROOT]).all())
+        return bool(states[ROOT] > _NOT_TRACKED and np.isfinite(positions_m[ROOT]).all())
 
     def _set_noise(self) -> None:
         self._q = self.profile.process_variance(self.chain)
@@ -482,7 +490,7 @@ class ChainFilter:
                 return None
         obs_pos = positions_m[chain.joint_indices]
         obs_state = states[chain.joint_indices]
-        mask = (obs_state > TrackingState.NOT_TRACKED) & np.isfinite(obs_pos).all(axis=1)
+        mask = (obs_state > _NOT_TRACKED) & np.isfinite(obs_pos).all(axis=1)
         dt = self._model_dt(time_s, dt)
         if (
             mask.any()
@@ -516,12 +524,13 @@ class ChainFilter:
                 self.ukf.redraw()
                 update = self._update(obs_pos, obs_state, mask)
         if self._bounds is not None:
-            x, n_clipped = clip_state(self.chain, np.array(self.ukf.x), *self._bounds, self.ukf.P)
-            x, n_fast = clip_speed(x, self._hinge_vel_idx, HINGE_MAX_SPEED_RAD_S)
-            n_clipped += n_fast
-            if n_clipped:
-                self._restore(x, np.array(self.ukf.P))
-                self.counters.clipped_total += n_clipped
+            if not self._within_limits():
+                x, n_clipped = clip_state(self.chain, np.array(self.ukf.x), *self._bounds, self.ukf.P)
+                x, n_fast = clip_speed(x, self._hinge_vel_idx, HINGE_MAX_SPEED_RAD_S)
+                n_clipped += n_fast
+                if n_clipped:
+                    self._restore(x, np.array(self.ukf.P))
+                    self.counters.clipped_total += n_clipped
             self._reanchor_held_hinges(obs_pos, mask, update)
         if self._length_window is not None:
             self._recalibrate_lengths(time_s, obs_pos, obs_state)
@@ -529,6 +538,15 @@ class ChainFilter:
             self.moments.append(self.ukf.x, self.ukf.P, dt, self._segment_start, repaired_prior)
         self._segment_start = False
         return self._result(time_s, update, diverged)
+
+    def _within_limits(self) -> bool:
+        """True where the state is within its limits, so that ``clip_state`` and ``clip_speed`` would
+        change nothing (compiled: one call instead of their numpy work); False: clip (also without numba)."""
+        if _kernels is None:
+            return False
+        lo, hi = self._bounds
+        x = np.ascontiguousarray(self.ukf.x, dtype=float)
+        return _kernels.within_limits(x, self._angle_idx, lo, hi, self._hinge_vel_idx, HINGE_MAX_SPEED_RAD_S)
 
     def _recalibrate_lengths(self, time_s: float, obs_pos: np.ndarray, obs_state: np.ndarray) -> None:
         """Collect this frame's tracked link lengths; at each of ``RECALIBRATION_TIMES_S`` after the
@@ -609,7 +627,7 @@ class ChainFilter:
         settled = self._updates_since_init >= self.calibration_frames
         gate = self.gating and settled
         self._updates_since_init += self._frames
-        r = np.where(obs_state[mask] == TrackingState.INFERRED, self._r_inferred[mask], self._r_tracked[mask])
+        r = np.where(obs_state[mask] == _INFERRED, self._r_inferred[mask], self._r_tracked[mask])
         n_obs = int(mask.sum())
         m = 3 * n_obs
         # The joint positions through the UKF; the neutral-posture pseudo-observation of the
@@ -666,11 +684,18 @@ class ChainFilter:
             nis = self.ukf.update(z, R, hx, predicted=predicted)  # NIS of the joint observations
             self.counters.iterated_updates += self.ukf.iterated_updates - iterated
             self.ukf.linear_update(self._prior_idx, self._prior_mean, self._prior_var)
-        if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all() and np.isfinite(nis)):
+        if not (self._finite(self.ukf.x, self.ukf.P) and np.isfinite(nis)):
             self._restore(x_prior, P_prior)
             self.counters.rejected_updates += 1
             return _Update(0.0, 0, gated_mask, n_gated, swapped)
         return _Update(nis, n_obs, gated_mask, n_gated, swapped)
+
+    @staticmethod
+    def _finite(x: np.ndarray, P: np.ndarray) -> bool:
+        """Every entry of the state ``x`` and its covariance ``P`` finite."""
+        if _kernels is not None:
+            return _kernels.all_finite(np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(P, dtype=float))
+        return bool(np.isfinite(x).all() and np.isfinite(P).all())
 
     def _hx(self, joints: np.ndarray):
         """The observation function of the ``joints`` (a mask): states (..., n) -> their

@@ -42,7 +42,7 @@ import numpy as np
 
 from .limits import HINGES, observed_flexion
 
-try:  # optional: the per-joint blocks' inverses and distances compiled (the "fast" extra)
+try:  # optional: the per-joint arithmetic compiled (the "fast" extra)
     from . import _structured_numba as _kernels
 except ImportError:
     _kernels = None
@@ -438,6 +438,16 @@ def hinge_jumps(
     Why: at the top of a straight-leg raise the Kinect flips the ankle about the knee for a frame or
     two (60-80 cm, the knee reading 100 deg against 20); under 2MS's loose leg table that passes the
     chi-square gate (d2 10 against 16), and the velocity it leaves carries the knee to its bound."""
+    if _kernels is not None:  # the same arithmetic (the same bits on 10^4 random triples)
+        c = np.ascontiguousarray
+        return _kernels.hinge_jumps(
+            c(zj, dtype=float),
+            c(zpj, dtype=float),
+            c(mask, dtype=bool),
+            c(rows.row, dtype=np.int64),
+            c(layout.hinges, dtype=np.int64),
+            HINGE_JUMP_RAD * max(frames, 1),
+        )
     out = np.zeros(len(zj), bool)
     for h in layout.hinges:
         if not mask[h].all():
