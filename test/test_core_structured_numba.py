@@ -218,3 +218,40 @@ def test_the_per_frame_checks_agree_with_their_numpy_versions(monkeypatch):
         assert np.array_equal(fast[0], ref[0]), trial
         np.testing.assert_array_equal(fast[1], ref[1])  # the same bits (NaN where untracked)
         assert fast[2:] == ref[2:], trial
+
+
+@pytest.mark.parametrize("name", ["lower", "upper"])
+def test_compiled_screening_decides_as_the_numpy_one(name, monkeypatch):
+    """screening.screen with its compiled parts and without, on random frames (joints left out,
+    far off, swapped, refused for several frames): the same decisions, the same memory to rounding."""
+    from kinect_ukf_ros.core.chains import CHAINS
+
+    chain = CHAINS[name]
+    layout = screening.Layout.of_chain(chain)
+    rng = np.random.default_rng(9)
+    lengths = rng.uniform(0.1, 0.5, size=len(chain.link_parent_obs))
+    n_refused = 0
+    for trial in range(200):
+        mask = rng.random(chain.n_obs) > 0.1
+        rows = screening.MaskRows.of_mask(layout, mask)
+        n = int(mask.sum())
+        zp = rng.normal(scale=0.4, size=3 * n + 6)
+        S = _covariance(rng, 3 * n + 6) * rng.choice([1e-4, 1e-3, 1e-2])
+        z = zp[: 3 * n] + rng.normal(scale=rng.choice([0.01, 0.05, 0.3]), size=3 * n)
+        memory = screening.GateMemory(
+            run=rng.integers(0, 8, size=chain.n_obs), level=rng.uniform(1.0, 40.0, size=chain.n_obs)
+        )
+        kw = dict(chi2=16.0, max_frames=5, length_tol_m=0.05, prediction=(zp, S), frames=1 + trial % 3)
+        args = (z, np.full(n, 1e-4), mask, rows, layout, memory, lengths)
+        fast = screening.screen(*args, **kw)
+        monkeypatch.setattr(screening, "_kernels", None)
+        ref = screening.screen(*args, **kw)
+        monkeypatch.undo()
+        for f in ("keep", "gated_mask", "swapped", "n_gated", "n_swaps", "n_downweighted"):
+            assert np.array_equal(getattr(fast, f), getattr(ref, f)), (trial, f)
+        assert np.array_equal(fast.z, ref.z)
+        assert np.array_equal(fast.memory.run, ref.memory.run)
+        np.testing.assert_allclose(fast.memory.level, ref.memory.level, rtol=1e-12)
+        assert (fast.extra_cov_m2 is None) == (ref.extra_cov_m2 is None)
+        n_refused += ref.n_gated
+    assert n_refused > 0

@@ -613,3 +613,54 @@ def all_finite(x, P):
             if not math.isfinite(P[i, j]):
                 return False
     return True
+
+
+@njit(
+    types.boolean[::1](
+        _f8_1, _f8_1, types.float64, _f8_2, _f8_2, types.boolean[::1], _i8_1, types.int64[:, ::1], types.float64
+    ),
+    **_OPTS,
+)
+def gate(d2, level, chi2, zj, zpj, mask, row, hinges, hinge_limit):
+    """``screening.innovation_gate(d2, level, chi2) | screening.hinge_jumps(...)`` (rows)."""
+    out = hinge_jumps(zj, zpj, mask, row, hinges, hinge_limit)
+    for i in range(d2.size):
+        t = level[i] / 3.0
+        t = t if (t > 1.0 or t != t) else 1.0  # np.maximum(1.0, t): NaN stays NaN
+        if not (d2[i] <= chi2 * t):
+            out[i] = True
+    return out
+
+
+@njit(
+    types.Tuple((types.boolean[::1], _i8_1, _f8_1, types.int64, types.int64))(
+        types.boolean[::1], _f8_1, _i8_1, _f8_1, _i8_1, types.boolean[::1], types.int64, types.int64, types.float64
+    ),
+    **_OPTS,
+)
+def gate_memory(gated, d2, run, level, used, off, max_frames, frames, gain):
+    """``screening.screen``'s end, from the rows ``gated`` (after the limb below): the release of
+    persistent refusals, the gate's next memory of every chain joint (``run``, ``level``: the
+    chain's, ``used`` the chain joints of the rows) and the frame's bits. Returns ``(keep, run,
+    level, n_gated, gated_mask)``: ``keep`` the rows kept, ``gated_mask`` the bits of the joints
+    refused or down-weighted (``off``)."""
+    n = gated.size
+    keep = np.empty(n, dtype=np.bool_)
+    new_run = run.copy()
+    new_level = level.copy()
+    n_gated = 0
+    bits = 0
+    for i in range(n):
+        j = used[i]
+        finite = math.isfinite(d2[i])
+        g = gated[i] and not (run[j] >= max_frames and finite)  # release_persistent
+        keep[i] = not g
+        new_run[j] = 0 if not gated[i] else run[j] + frames  # passed on its own: the run ends
+        if not g and finite:
+            lv = level[j]
+            new_level[j] = lv + (min(d2[i], 1e6) - lv) * gain
+        if g:
+            n_gated += 1
+        if g or off[i]:
+            bits |= 1 << j
+    return keep, new_run, new_level, n_gated, bits

@@ -624,6 +624,10 @@ def screen(
     )
     off = off_by > 0
     extra = length_covariance(off_by, directions, r_m2) if off.any() else None
+    if _kernels is not None:
+        return _screen_tail_compiled(
+            zj, zpj, d2, mask, rows, layout, memory, chi2, max_frames, frames, off, extra, swapped
+        )
     level, run = memory.level[mask], memory.run[mask]
     gated = innovation_gate(d2, level, chi2) | hinge_jumps(zj, zpj, mask, rows, layout, frames)
     if gated.any():
@@ -643,4 +647,32 @@ def screen(
         n_swaps=int(swapped),
         n_downweighted=int(off.sum()),
         memory=GateMemory(run=new_run, level=new_level),
+    )
+
+
+def _screen_tail_compiled(zj, zpj, d2, mask, rows, layout, memory, chi2, max_frames, frames, off, extra, swapped):
+    """:func:`screen` from the gate on, compiled: the same tests and memory in two calls (the limb
+    below, where a joint is refused, in numpy between them)."""
+    c = np.ascontiguousarray
+    zj, zpj, d2, mask = c(zj, dtype=float), c(zpj, dtype=float), c(d2, dtype=float), c(mask, dtype=bool)
+    row = c(rows.row, dtype=np.int64)
+    hinges = c(layout.hinges, dtype=np.int64)
+    level_all, run_all = c(memory.level, dtype=float), c(memory.run, dtype=np.int64)
+    gated = _kernels.gate(d2, level_all[mask], chi2, zj, zpj, mask, row, hinges, HINGE_JUMP_RAD * max(frames, 1))
+    if gated.any():
+        gated = c(limb_below(gated, zj - zpj, mask, rows, layout), dtype=bool)
+    keep, run, level, n_gated, gated_mask = _kernels.gate_memory(
+        gated, d2, run_all, level_all, c(rows.used, dtype=np.int64), c(off, dtype=bool),
+        int(max_frames), int(frames), level_gain(frames),
+    )  # fmt: skip
+    return Screening(
+        z=zj.ravel(),
+        keep=keep,
+        extra_cov_m2=extra,
+        gated_mask=int(gated_mask),
+        swapped=swapped,
+        n_gated=int(n_gated),
+        n_swaps=int(swapped),
+        n_downweighted=int(off.sum()),
+        memory=GateMemory(run=run, level=level),
     )
