@@ -664,3 +664,60 @@ def gate_memory(gated, d2, run, level, used, off, max_frames, frames, gain):
         if g or off[i]:
             bits |= 1 << j
     return keep, new_run, new_level, n_gated, bits
+
+
+@njit(
+    types.Tuple((_f8_1, _f8_1, _f8_2))(_f8_2, _i8_1, types.boolean[::1], _f8_1, _f8_1, types.int64),
+    **_OPTS,
+)
+def observation(obs_pos, obs_state, mask, r_tracked, r_inferred, inferred):
+    """``ChainFilter._update``'s observation of the usable joints ``mask``: ``(z (3 k,), r (k,), R
+    (3 k, 3 k))``, the positions, each joint's variance (``r_inferred`` where its state is
+    ``inferred``) and their diagonal covariance."""
+    k = 0
+    for j in range(mask.size):
+        if mask[j]:
+            k += 1
+    z = np.empty(3 * k)
+    r = np.empty(k)
+    R = np.zeros((3 * k, 3 * k))
+    a = 0
+    for j in range(mask.size):
+        if not mask[j]:
+            continue
+        r[a] = r_inferred[j] if obs_state[j] == inferred else r_tracked[j]
+        for i in range(3):
+            z[3 * a + i] = obs_pos[j, i]
+            R[3 * a + i, 3 * a + i] = r[a]
+        a += 1
+    return z, r, R
+
+
+@njit(
+    types.Tuple((_f8_2, _f8_1))(_f8_1, _f8_2, *_FK_TABLES),
+    **_OPTS,
+)
+def outputs(x, P, axis_index, axis_sign, block_parent, link_block, directions, length_idx, path):
+    """``ChainFilter._result``'s arithmetic: the joint positions (n_obs, 3) of ``x`` and the square
+    roots of ``P``'s diagonal (negative entries as 0)."""
+    x2 = np.empty((1, x.size))
+    x2[0] = x
+    pos = forward_kinematics_kernel(x2, axis_index, axis_sign, block_parent, link_block, directions, length_idx, path)
+    sd = np.empty(x.size)
+    for i in range(x.size):
+        v = P[i, i]
+        sd[i] = math.sqrt(0.0 if v < 0.0 else v)  # np.clip(v, 0, None): NaN and -0.0 kept
+    return pos[0].copy(), sd
+
+
+@njit(types.Tuple((types.float64[:, :, ::1], _f8_1))(_f8_2, _f8_2, _f8_2), **_OPTS)
+def block_distances(S, zj, zpj):
+    """:func:`block_information` of the rows of ``zj`` (n, 3) and :func:`mahalanobis2` of their
+    innovations ``zj - zpj``: ``(info (n, 3, 3), d2 (n,))``."""
+    n = zj.shape[0]
+    info = block_information(S, n)
+    y = np.empty((n, 3))
+    for j in range(n):
+        for i in range(3):
+            y[j, i] = zj[j, i] - zpj[j, i]
+    return info, mahalanobis2(y, info)

@@ -276,6 +276,7 @@ class ChainFilter:
         self._last_seen: float | None = None
         self._directions: np.ndarray | None = None  # fixed-link directions, from the calibration
         self._fk_args: tuple | None = None  # the compiled forward kinematics' arguments (kinematics.kernel_arguments)
+        self._hx_by_mask: dict[bytes, Callable] = {}  # the observation function per joint mask, for these directions
         self._updates_since_init = 0
         self._gate_memory = screening.GateMemory.fresh(self.chain.n_obs)
         self._bad_run = 0  # consecutive diverging frames
@@ -371,6 +372,7 @@ class ChainFilter:
         self._window_start = buf[0][0]
         self._directions = self.calibration.directions
         self._fk_args = kernel_arguments(self.chain, self._directions)
+        self._hx_by_mask = {}
         self._new_ukf(initial_state(self.chain, self.calibration, self.profile.initial_posture))
         out = []
         for t, p, s in buf:
@@ -627,15 +629,25 @@ class ChainFilter:
         settled = self._updates_since_init >= self.calibration_frames
         gate = self.gating and settled
         self._updates_since_init += self._frames
-        r = np.where(obs_state[mask] == _INFERRED, self._r_inferred[mask], self._r_tracked[mask])
-        n_obs = int(mask.sum())
-        m = 3 * n_obs
         # The joint positions through the UKF; the neutral-posture pseudo-observation of the
         # angles (linear: x[prior_idx] = 0) follows as an exact linear Kalman update, which is
         # the same posterior as one joint update (the unscented transform of a linear function
         # is exact), with a smaller innovation covariance to invert.
-        z = obs_pos[mask].ravel()
-        R = np.diag(np.repeat(r, 3))
+        if _kernels is not None:  # the same numbers, one call
+            z, r, R = _kernels.observation(
+                obs_pos,
+                np.ascontiguousarray(obs_state, dtype=np.int64),
+                mask,
+                self._r_tracked,
+                self._r_inferred,
+                _INFERRED,
+            )
+        else:
+            r = np.where(obs_state[mask] == _INFERRED, self._r_inferred[mask], self._r_tracked[mask])
+            z = obs_pos[mask].ravel()
+            R = np.diag(np.repeat(r, 3))
+        n_obs = len(r)
+        m = 3 * n_obs
         x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
         hx = self._hx(mask)
         gated_mask, n_gated, swapped = 0, 0, False
@@ -699,16 +711,23 @@ class ChainFilter:
 
     def _hx(self, joints: np.ndarray):
         """The observation function of the ``joints`` (a mask): states (..., n) -> their
-        positions, flattened (..., 3 n_joints) (the engines' ``hx``). Where the forward kinematics
+        positions, flattened (..., 3 n_joints) (the engines' ``hx``; kept per mask). Where the forward kinematics
         is compiled, ``hx.kinematics`` holds its arguments after the states and the joints' indices,
         for an engine that runs it within its own compiled step (the same numbers)."""
-        chain, directions = self.chain, self._directions
+        key = joints.tobytes()
+        hx = self._hx_by_mask.get(key)
+        if hx is not None:
+            return hx
+        chain, directions, joints = self.chain, self._directions, joints.copy()
 
         def hx(x):
             return forward_kinematics(chain, x, directions)[..., joints, :].reshape(*x.shape[:-1], -1)
 
         if self._fk_args is not None:
             hx.kinematics = (*self._fk_args, np.flatnonzero(joints))
+        if len(self._hx_by_mask) >= 256:
+            self._hx_by_mask.clear()
+        self._hx_by_mask[key] = hx
         return hx
 
     def _rows(self, mask: np.ndarray) -> screening.MaskRows:
@@ -726,11 +745,15 @@ class ChainFilter:
         self.counters.repairs = self.ukf.repairs  # the engine counts them (carried across re-initialisations)
         x = np.array(self.ukf.x)
         chain = self.chain
-        sd = np.sqrt(np.clip(np.diagonal(np.asarray(self.ukf.P)), 0.0, None))
+        if _kernels is not None and self._fk_args is not None:  # the same numbers, one call
+            positions, sd = _kernels.outputs(x, np.ascontiguousarray(self.ukf.P, dtype=float), *self._fk_args)
+        else:
+            positions = forward_kinematics(chain, x, self._directions)
+            sd = np.sqrt(np.clip(np.diagonal(np.asarray(self.ukf.P)), 0.0, None))
         return StepResult(
             chain=chain.name,
             time_s=time_s,
-            positions_m=forward_kinematics(chain, x, self._directions),
+            positions_m=positions,
             angles_rad=x[chain.angle_idx],
             velocities_rad_s=x[chain.vel_idx],
             lengths_m=x[chain.length_idx],

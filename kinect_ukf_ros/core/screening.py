@@ -615,9 +615,14 @@ def screen(
             memory=memory,
         )
     zp, S = prediction
-    info = block_information(S, n)
     zpj = zp[: 3 * n].reshape(n, 3)
-    d2 = mahalanobis2(zj - zpj, info)
+    if _kernels is not None:  # block_information and mahalanobis2 in one call
+        c = np.ascontiguousarray
+        zj, zpj = c(zj, dtype=float), c(zpj, dtype=float)
+        info, d2 = _kernels.block_distances(c(S, dtype=float), zj, zpj)
+    else:
+        info = block_information(S, n)
+        d2 = mahalanobis2(zj - zpj, info)
     zj, d2, swapped = unswap(zj, rows, zpj, info, d2)
     off_by, directions = length_outliers(
         zj, d2, mask, rows, layout, lengths_m, length_tol_m, with_directions=True, zp=zpj
