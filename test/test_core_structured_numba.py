@@ -255,3 +255,33 @@ def test_compiled_screening_decides_as_the_numpy_one(name, monkeypatch):
         assert (fast.extra_cov_m2 is None) == (ref.extra_cov_m2 is None)
         n_refused += ref.n_gated
     assert n_refused > 0
+
+
+def test_the_frame_kernels_give_the_numpy_expressions_bits():
+    """frame_rows, observation and outputs: the chain filter's gathers and its result's SDs."""
+    from kinect_ukf_ros.core.chains import CHAINS
+    from kinect_ukf_ros.evaluation.synthetic import chain_directions
+
+    chain = CHAINS["upper"]
+    rng = np.random.default_rng(10)
+    idx = chain.joint_indices.astype(np.int64)
+    for trial in range(50):
+        positions = rng.normal(size=(25, 3))
+        positions[rng.random(25) < 0.1, rng.integers(0, 3)] = np.nan
+        states = rng.integers(0, 3, size=25).astype(np.int8 if trial % 2 else np.int64)
+        pos, st, mask, usable = nb.frame_rows(positions, states, idx, 0)
+        ref_mask = (states[idx] > 0) & np.isfinite(positions[idx]).all(axis=1)
+        assert np.array_equal(pos, positions[idx], equal_nan=True) and np.array_equal(st, states[idx])
+        assert np.array_equal(mask, ref_mask) and usable == ref_mask.any()
+        r_t, r_i = rng.uniform(1e-4, 1e-3, size=len(idx)), rng.uniform(1e-3, 1e-2, size=len(idx))
+        z, r, R = nb.observation(pos, st, mask, r_t, r_i, 1)
+        ref_r = np.where(st[mask] == 1, r_i[mask], r_t[mask])
+        assert np.array_equal(z, pos[mask].ravel()) and np.array_equal(r, ref_r)
+        assert np.array_equal(R, np.diag(np.repeat(ref_r, 3)))
+    x = rng.normal(scale=0.3, size=chain.n)
+    P = _covariance(rng, chain.n)
+    P[3, 3], P[4, 4] = -1e-9, np.nan
+    d = chain_directions("upper")
+    positions, sd = nb.outputs(x, P, *kinematics.kernel_arguments(chain, d))
+    assert np.array_equal(positions, kinematics.forward_kinematics(chain, x, d))
+    assert np.array_equal(sd, np.sqrt(np.clip(np.diagonal(P), 0.0, None)), equal_nan=True)

@@ -721,3 +721,30 @@ def block_distances(S, zj, zpj):
         for i in range(3):
             y[j, i] = zj[j, i] - zpj[j, i]
     return info, mahalanobis2(y, info)
+
+
+@njit(
+    [
+        types.Tuple((_f8_2, _i8_1, types.boolean[::1], types.boolean))(_f8_2, s, _i8_1, types.int64)
+        for s in (types.int8[::1], types.int64[::1])
+    ],
+    **_OPTS,
+)
+def frame_rows(positions, states, joints, not_tracked):
+    """A chain's rows of one frame (``ChainFilter._step``): the positions (k, 3) and states (k,) of
+    the body joints ``joints``, which of them are usable (a state above ``not_tracked``, finite
+    coordinates), and whether any is."""
+    k = joints.size
+    pos = np.empty((k, 3))
+    st = np.empty(k, dtype=np.int64)
+    mask = np.empty(k, dtype=np.bool_)
+    usable = False
+    for a in range(k):
+        j = joints[a]
+        pos[a, 0], pos[a, 1], pos[a, 2] = positions[j, 0], positions[j, 1], positions[j, 2]
+        st[a] = states[j]
+        mask[a] = (
+            st[a] > not_tracked and math.isfinite(pos[a, 0]) and math.isfinite(pos[a, 1]) and math.isfinite(pos[a, 2])
+        )
+        usable = usable or mask[a]
+    return pos, st, mask, usable

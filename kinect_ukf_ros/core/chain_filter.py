@@ -254,6 +254,7 @@ class ChainFilter:
         ]
         self._hinge_vel_idx = self.chain.vel_idx[[k for k, _, _ in self._hinges]].astype(np.int64)
         self._angle_idx = self.chain.angle_idx.astype(np.int64)
+        self._joint_indices = self.chain.joint_indices.astype(np.int64)
         self._advance_idx = (
             np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
             np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
@@ -490,12 +491,18 @@ class ChainFilter:
             if dt <= 0.0:
                 self.counters.dropped += 1
                 return None
-        obs_pos = positions_m[chain.joint_indices]
-        obs_state = states[chain.joint_indices]
-        mask = (obs_state > _NOT_TRACKED) & np.isfinite(obs_pos).all(axis=1)
+        if _kernels is not None and states.dtype in (np.int8, np.int64) and positions_m.flags.c_contiguous:
+            obs_pos, obs_state, mask, usable = _kernels.frame_rows(
+                positions_m, np.ascontiguousarray(states), self._joint_indices, _NOT_TRACKED
+            )
+        else:
+            obs_pos = positions_m[chain.joint_indices]
+            obs_state = states[chain.joint_indices]
+            mask = (obs_state > _NOT_TRACKED) & np.isfinite(obs_pos).all(axis=1)
+            usable = mask.any()
         dt = self._model_dt(time_s, dt)
         if (
-            mask.any()
+            usable
             and self._last_seen is not None
             and time_s - self._last_seen > self.profile.reinit_after_s
             and self._usable_root(positions_m, states)
@@ -512,7 +519,7 @@ class ChainFilter:
         # frames at 30 Hz, so they mean the same duration at any input rate.
         self._frames = max(1, int(round(dt / FRAME_PERIOD_S))) if dt > 0 else 0
         update, diverged = _Update(), False
-        if mask.any():
+        if usable:
             self._last_seen = time_s
             update = self._update(obs_pos, obs_state, mask)
             settled = self._updates_since_init > self.calibration_frames

@@ -253,7 +253,6 @@ def unswap(
     if not ra.size:
         return zj, d2, False
     side = leg_side(zj, rows)
-    pair_rows = np.concatenate([ra, rb])
     d2s_rows = None
     if side < -SIDE_MARGIN_M:
         swap = True
@@ -271,6 +270,7 @@ def unswap(
             SWAP_MIN_OFFSET_M,
         )
     else:
+        pair_rows = np.concatenate([ra, rb])
         exchanged = np.concatenate([zj[rb], zj[ra]]) - zpj[pair_rows]
         d2s_rows = mahalanobis2(exchanged, info[pair_rows])
         swap = d2s_rows.sum() < 0.25 * d2[pair_rows].sum()
@@ -280,6 +280,7 @@ def unswap(
             swap = e_ex < 0.25 * e_un and e_un > len(pair_rows) * SWAP_MIN_OFFSET_M**2
     if not swap:
         return zj, d2, False
+    pair_rows = np.concatenate([ra, rb])
     zs = zj.copy()
     zs[ra], zs[rb] = zj[rb], zj[ra]
     if d2 is not None:
@@ -330,7 +331,6 @@ def length_outliers(
     used, row = rows.used, rows.row
     pa, ch = layout.link_parent, layout.link_child
     n_joints = layout.n_joints
-    both = mask[pa] & mask[ch]
     out = np.zeros(len(used))
     dirs = np.full((len(used), 3), np.nan)
     result = (out, dirs) if with_directions else out
@@ -346,6 +346,7 @@ def length_outliers(
         if not any_broken:
             return result
     else:
+        both = mask[pa] & mask[ch]
         if not both.any():
             return result
         err = np.zeros(len(pa))
