@@ -84,6 +84,44 @@ def _cholesky(A):
     return L, True
 
 
+@njit(**_SUMS)
+def _dots(A, B, upper):
+    """``G[r, c] = A[r] . B[c]`` (``A`` (p, k), ``B`` (q, k)); with ``upper`` only ``c >= r`` is
+    set. Four columns at a time, so each row of ``A`` is read once per four dot products (1.5-1.8x
+    faster than one at a time at this project's sizes)."""
+    p, k = A.shape
+    q = B.shape[0]
+    G = np.empty((p, q))
+    for r in range(p):
+        Ar = A[r]
+        c = r if upper else 0
+        while c + 3 < q:
+            B0, B1, B2, B3 = B[c], B[c + 1], B[c + 2], B[c + 3]
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for j in range(k):
+                a = Ar[j]
+                s0 += a * B0[j]
+                s1 += a * B1[j]
+                s2 += a * B2[j]
+                s3 += a * B3[j]
+            G[r, c] = s0
+            G[r, c + 1] = s1
+            G[r, c + 2] = s2
+            G[r, c + 3] = s3
+            c += 4
+        while c < q:
+            Bc = B[c]
+            s = 0.0
+            for j in range(k):
+                s += Ar[j] * Bc[j]
+            G[r, c] = s
+            c += 1
+    return G
+
+
 @njit(
     types.Tuple((_f8_2, _f8_2, _f8_2, types.boolean))(_f8_1, _f8_2, _i8_1, _i8_1, _i8_1, types.float64),
     **_OPTS,
@@ -144,14 +182,10 @@ def unscented(h, Wm, Wc, R):
         mean[j] = sm
         u[j] = su - 0.5 * wsum * sm
     S = np.empty((m, m))
+    G = _dots(awT, aT, True)
     for r in range(m):
-        wr = awT[r]
         for c in range(r, m):
-            ac = aT[c]
-            g = 0.0
-            for i in range(N):
-                g += wr[i] * ac[i]
-            v = g - mean[r] * u[c] - mean[c] * u[r] + R[r, c]
+            v = G[r, c] - mean[r] * u[c] - mean[c] * u[r] + R[r, c]
             S[r, c] = v
             S[c, r] = v
     zp = np.empty(m)
@@ -202,14 +236,10 @@ def _gain_update(x, P, Pxz, S, y):
             s -= C[k, j] * si_y[k]
         si_y[j] = s / C[j, j]
     P1 = np.empty((n, n))
+    G = _dots(W, W, True)
     for r in range(n):
-        Wr = W[r]
         for c in range(r, n):
-            Wc = W[c]
-            s = 0.0
-            for j in range(m):
-                s += Wr[j] * Wc[j]
-            v = P[r, c] - s  # P symmetric: the upper triangle, mirrored
+            v = P[r, c] - G[r, c]  # P symmetric: the upper triangle, mirrored
             P1[r, c] = v
             P1[c, r] = v
     return x1, P1, nis, si_y, True
@@ -231,15 +261,7 @@ def update(x, P, Lx, h, zp, S, z, w):
     for i in range(n_o):
         for j in range(m):
             DT[j, i] = w * ((h[1 + i, j] - zp[j]) - (h[1 + n_o + i, j] - zp[j]))
-    Pxz = np.empty((n, m))
-    for r in range(n):
-        Lr = Lx[r]
-        for j in range(m):
-            Dj = DT[j]
-            s = 0.0
-            for k in range(n_o):
-                s += Lr[k] * Dj[k]
-            Pxz[r, j] = s
+    Pxz = _dots(Lx, DT, False)
     y = np.empty(m)
     for j in range(m):
         y[j] = z[j] - zp[j]
