@@ -63,24 +63,65 @@ def predict(x, P, Q, pos, vel, dt):
 
 
 @njit(**_SUMS)
+def _solve_rows(X, B, C, r0, r1, q):
+    """Rows ``r0:r1`` of ``X``, columns ``:q``, with ``X[r, :q] C[:q, :q]^T = B[r, :q]`` (``C``
+    lower with a nonzero diagonal; ``X`` may be ``C`` itself where ``r0 >= q``). Four rows at a
+    time, so each row of ``C`` is read once per four."""
+    r = r0
+    while r + 3 < r1:
+        X0, X1, X2, X3 = X[r], X[r + 1], X[r + 2], X[r + 3]
+        for j in range(q):
+            Cj = C[j]
+            s0 = B[r, j]
+            s1 = B[r + 1, j]
+            s2 = B[r + 2, j]
+            s3 = B[r + 3, j]
+            for k in range(j):
+                c = Cj[k]
+                s0 -= X0[k] * c
+                s1 -= X1[k] * c
+                s2 -= X2[k] * c
+                s3 -= X3[k] * c
+            d = Cj[j]
+            X0[j] = s0 / d
+            X1[j] = s1 / d
+            X2[j] = s2 / d
+            X3[j] = s3 / d
+        r += 4
+    while r < r1:
+        Xr = X[r]
+        for j in range(q):
+            Cj = C[j]
+            s = B[r, j]
+            for k in range(j):
+                s -= Xr[k] * Cj[k]
+            Xr[j] = s / Cj[j]
+        r += 1
+
+
+@njit(**_SUMS)
 def _cholesky(A):
-    """Lower ``L`` with ``L L^T = A`` (row by row, from the lower triangle of ``A``), and whether
-    ``A`` was positive definite (a pivot not > 0, or infinite, fails; NaN fails)."""
+    """Lower ``L`` with ``L L^T = A`` (from the lower triangle of ``A``, four rows at a time: their
+    part left of the diagonal block by :func:`_solve_rows`, then the block row by row), and
+    whether ``A`` was positive definite (a pivot not > 0, or infinite, fails; NaN fails)."""
     n = A.shape[0]
     L = np.zeros((n, n))
-    for i in range(n):
-        Li = L[i]
-        for j in range(i + 1):
-            Lj = L[j]
-            s = A[i, j]
-            for k in range(j):
-                s -= Li[k] * Lj[k]
-            if j < i:
-                Li[j] = s / Lj[j]
-            elif not (s > 0.0) or s == np.inf:
-                return L, False
-            else:
-                Li[i] = math.sqrt(s)
+    for i0 in range(0, n, 4):
+        i1 = min(i0 + 4, n)
+        _solve_rows(L, A, L, i0, i1, i0)
+        for i in range(i0, i1):
+            Li = L[i]
+            for j in range(i0, i + 1):
+                Lj = L[j]
+                s = A[i, j]
+                for k in range(j):
+                    s -= Li[k] * Lj[k]
+                if j < i:
+                    Li[j] = s / Lj[j]
+                elif not (s > 0.0) or s == np.inf:
+                    return L, False
+                else:
+                    Li[i] = math.sqrt(s)
     return L, True
 
 
@@ -203,15 +244,8 @@ def _gain_update(x, P, Pxz, S, y):
     C, ok = _cholesky(S)
     if not ok:
         return x, P, 0.0, y, False
-    W = np.empty((n, m))  # W C^T = Pxz, row by row
-    for r in range(n):
-        Wr = W[r]
-        for j in range(m):
-            Cj = C[j]
-            s = Pxz[r, j]
-            for k in range(j):
-                s -= Wr[k] * Cj[k]
-            Wr[j] = s / Cj[j]
+    W = np.empty((n, m))  # W C^T = Pxz
+    _solve_rows(W, Pxz, C, 0, n, m)
     e = np.empty(m)  # C e = y
     for j in range(m):
         Cj = C[j]
