@@ -3,8 +3,9 @@
 Optional: importing this module raises ImportError where numba is not installed, and
 ``kinematics.py`` then keeps its numpy path. One loop per state, so one state or many give
 the same bits for the same state, as the numpy path does: a block whose angles (and parent's
-frame) are those of the first state reuses that state's frame, computed by the same code from the
-same numbers (the sigma points of a state move few blocks each). ``cache=True`` keeps the compiled
+frame) are those of the first state reuses that state's frame, and a link of such a block with the
+first state's length its vector, computed by the same code from the same numbers (the sigma points
+of a state move few blocks each). ``cache=True`` keeps the compiled
 code beside the module (or in numba's user cache where that is not writable), so only the
 first run on a machine pays the compilation; every process still pays numba's import and the
 cache load (0.5-1 s of CPU here), at import.
@@ -67,11 +68,11 @@ def forward_kinematics_kernel(x2, axis_index, axis_sign, block_parent, link_bloc
     n_l = link_block.shape[0]
     n_o = path.shape[0]
     out = np.empty((n_s, n_o, 3))
-    frames = np.empty((n_b, 3, 3))
-    frames0 = np.empty((n_b, 3, 3))  # the first state's
+    frames = np.empty((n_b, 9))  # row-major 3x3 per block
+    frames0 = np.empty((n_b, 9))  # the first state's
     same = np.zeros(n_b, dtype=np.bool_)  # block b's frame is the first state's
-    r = np.empty((3, 3))
     vec = np.empty((n_l, 3))
+    vec0 = np.empty((n_l, 3))
     via, last = _path_parents(path)
     for s in range(n_s):
         x = x2[s]
@@ -80,38 +81,48 @@ def forward_kinematics_kernel(x2, axis_index, axis_sign, block_parent, link_bloc
             p = block_parent[b]
             if s > 0 and (p < 0 or same[p]) and _same_angles(x, x2[0], i0, i1, i2):
                 same[b] = True
-                frames[b] = frames0[b]
                 continue
             same[b] = False
             a = x[i0] * axis_sign[b, 0]
             bz = x[i1] * axis_sign[b, 1]
             c = x[i2] * axis_sign[b, 2]
             ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(bz), np.sin(bz), np.cos(c), np.sin(c)
-            r[0, 0] = cb * cc
-            r[0, 1] = -sb
-            r[0, 2] = cb * sc
-            r[1, 0] = ca * sb * cc + sa * sc
-            r[1, 1] = ca * cb
-            r[1, 2] = ca * sb * sc - sa * cc
-            r[2, 0] = sa * sb * cc - ca * sc
-            r[2, 1] = sa * cb
-            r[2, 2] = sa * sb * sc + ca * cc
+            r00 = cb * cc
+            r01 = -sb
+            r02 = cb * sc
+            r10 = ca * sb * cc + sa * sc
+            r11 = ca * cb
+            r12 = ca * sb * sc - sa * cc
+            r20 = sa * sb * cc - ca * sc
+            r21 = sa * cb
+            r22 = sa * sb * sc + ca * cc
             if p < 0:
-                frames[b] = r
+                frames[b, 0], frames[b, 1], frames[b, 2] = r00, r01, r02
+                frames[b, 3], frames[b, 4], frames[b, 5] = r10, r11, r12
+                frames[b, 6], frames[b, 7], frames[b, 8] = r20, r21, r22
             else:  # parents come before children: R_block = R_parent @ R
+                g = frames0 if same[p] else frames
                 for i in range(3):
-                    for j in range(3):
-                        frames[b, i, j] = (
-                            frames[p, i, 0] * r[0, j] + frames[p, i, 1] * r[1, j] + frames[p, i, 2] * r[2, j]
-                        )
-        if s == 0:
-            frames0[:] = frames
+                    f0, f1, f2 = g[p, 3 * i], g[p, 3 * i + 1], g[p, 3 * i + 2]
+                    frames[b, 3 * i] = f0 * r00 + f1 * r10 + f2 * r20
+                    frames[b, 3 * i + 1] = f0 * r01 + f1 * r11 + f2 * r21
+                    frames[b, 3 * i + 2] = f0 * r02 + f1 * r12 + f2 * r22
+            if s == 0:
+                for k in range(9):
+                    frames0[b, k] = frames[b, k]
         for li in range(n_l):
-            f = frames[link_block[li]]
-            d = directions[li]
-            length = x[length_idx[li]]
+            b = link_block[li]
+            k = length_idx[li]
+            length = x[k]
+            if s > 0 and same[b] and _same(length, x2[0, k]):
+                vec[li, 0], vec[li, 1], vec[li, 2] = vec0[li, 0], vec0[li, 1], vec0[li, 2]
+                continue
+            g = frames0 if same[b] else frames
+            d0, d1, d2 = directions[li, 0], directions[li, 1], directions[li, 2]
             for i in range(3):
-                vec[li, i] = (f[i, 0] * d[0] + f[i, 1] * d[1] + f[i, 2] * d[2]) * length
+                vec[li, i] = (g[b, 3 * i] * d0 + g[b, 3 * i + 1] * d1 + g[b, 3 * i + 2] * d2) * length
+            if s == 0:
+                vec0[li, 0], vec0[li, 1], vec0[li, 2] = vec[li, 0], vec[li, 1], vec[li, 2]
         for o in range(n_o):
             q = via[o]
             if q >= 0:  # the same sums, in the same order, as the loop below
