@@ -285,3 +285,12 @@ def test_the_frame_kernels_give_the_numpy_expressions_bits():
     positions, sd = nb.outputs(x, P, *kinematics.kernel_arguments(chain, d))
     assert np.array_equal(positions, kinematics.forward_kinematics(chain, x, d))
     assert np.array_equal(sd, np.sqrt(np.clip(np.diagonal(P), 0.0, None)), equal_nan=True)
+
+
+def test_hinges_idle_is_no_knee_near_its_bound_and_none_held():
+    x = np.array([0.5, -0.1, np.nan, 0.0])
+    idx, near = np.array([0, 1], dtype=np.int64), np.array([0.0, 0.0])
+    assert not nb.hinges_idle(x, idx, near, np.zeros(2, dtype=np.int64))  # x[1] <= 0
+    assert nb.hinges_idle(x, idx, np.array([0.0, -0.2]), np.zeros(2, dtype=np.int64))
+    assert not nb.hinges_idle(x, idx, np.array([0.0, -0.2]), np.array([0, 2], dtype=np.int64))
+    assert nb.hinges_idle(x, np.array([2, 3], dtype=np.int64), np.array([0.0, -1.0]), np.zeros(2, dtype=np.int64))

@@ -804,3 +804,13 @@ def frame_rows(positions, states, joints, not_tracked):
         )
         usable = usable or mask[a]
     return pos, st, mask, usable
+
+
+@njit(types.boolean(_f8_1, _i8_1, _f8_1, _i8_1), **_OPTS)
+def hinges_idle(x, angle_idx, near, held):
+    """No hinge angle ``x[angle_idx]`` at or below its ``near`` bound and no ``held`` count above 0
+    (``ChainFilter._reanchor_held_hinges`` would change nothing)."""
+    for i in range(angle_idx.size):
+        if x[angle_idx[i]] <= near[i] or held[i] != 0:
+            return False
+    return True

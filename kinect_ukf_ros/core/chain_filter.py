@@ -255,6 +255,10 @@ class ChainFilter:
         self._hinge_vel_idx = self.chain.vel_idx[[k for k, _, _ in self._hinges]].astype(np.int64)
         self._angle_idx = self.chain.angle_idx.astype(np.int64)
         self._joint_indices = self.chain.joint_indices.astype(np.int64)
+        # Each knee's angle state and the angle at or below which it is "at its bound" (_reanchor_held_hinges).
+        self._hinge_angle_idx = self.chain.angle_idx[[k for k, _, _ in self._hinges]].astype(np.int64)
+        lo = self._bounds[0] if self._bounds is not None else np.full(len(dofs), -np.inf)
+        self._hinge_near = np.array([lo[k] + REANCHOR_NEAR_RAD for k, _, _ in self._hinges], dtype=float)
         self._advance_idx = (
             np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
             np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
@@ -598,6 +602,10 @@ class ChainFilter:
         (``update``, the frame's screening; None: no swap)."""
         if self._bounds is None or not self._hinges:
             return
+        if _kernels is not None and _kernels.hinges_idle(
+            np.ascontiguousarray(self.ukf.x, dtype=float), self._hinge_angle_idx, self._hinge_near, self._held
+        ):
+            return  # no knee near its bound and none held: the loop below would change nothing
         lo = self._bounds[0]
         chain = self.chain
         x = None
