@@ -29,7 +29,10 @@ the two would differ, early on under a loose prior, by more.
 Where numba is installed (the ``fast`` extra) the arithmetic of ``predict``, ``redraw``, the
 unscented transform, ``update`` and ``linear_update`` runs compiled (``_structured_numba.py``; the
 same formulas, the gain applied through the Cholesky factor of S), else in numpy; the two agree
-to rounding (``test/test_core_structured_numba.py``).
+to rounding (``test/test_core_structured_numba.py``). A step is then four compiled calls: the
+prediction with its sigma points, the sigma points' forward kinematics with their unscented
+transform (where ``hx`` carries its compiled kinematics, ``hx.kinematics``), the update with
+``iterate_update``'s two tests, and the linear update.
 
 Numerical safety as in ``ukf.py``: the unscented transform is expanded about the centre
 point, P is symmetrised after each step, and when the Cholesky factorisation of P fails, P is
