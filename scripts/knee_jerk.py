@@ -12,6 +12,8 @@ flexion is the lower chain's), as ``kinect-ukf evaluate --uiprmd`` does, and pri
   (its hip, knee or ankle gated, a joint down-weighted for its link lengths, a swap undone, an
   angle or speed clipped, an iterated update, a length re-calibration, a re-anchor), and the
   "plain" rest; and the same shares for raw's jerk, for comparison;
+* with ``--sides``: per take and side, the raw knee's range and the raw and filtered knee jerk (the
+  standing leg of a hurdle step or leg raise is the side with the small range);
 * with ``--frames N``: the N frames with the largest filtered third difference of one take
   (``--take m02 s01``), with the prior and posterior knee angle and velocity and their SDs.
 
@@ -21,7 +23,8 @@ Variants (``--variant NAME``, several allowed; ``base`` = the filter as shipped)
 anatomical clip, speed bound or re-anchor), ``nospeed`` (no knee speed bound), ``norecal`` (no
 length re-calibration), ``qK`` (every leg DOF's angular-velocity variance of the profile times K,
 e.g. ``q0.1``; a diagnosis of Q, not a profile), ``kneeqK``, ``hipqK``, ``ankleqK`` (that DOF's
-only), ``nofoot`` (the feet left out of the observations).
+only), ``nofoot`` (the feet left out of the observations), ``footrK`` (the feet's R multiplier K, 10 in
+the shipped profiles).
 
     python scripts/knee_jerk.py ../shared/data/uiprmd-dev --movements m02 m06 --attribute
     python scripts/knee_jerk.py ../shared/data/uiprmd-dev --variant base nogate noiterate q0.1 q0.01
@@ -73,6 +76,19 @@ def _variant_setup(variant: str, profile):
         engines = dict(chain_filter.ENGINES)
         engines["structured"] = lambda chain, x0, P0, repairs: OneStep(x0, P0, observed_state_idx(chain), repairs)
         patches.append((chain_filter, "ENGINES", engines))
+    elif variant.startswith("footr"):
+        scale = {**profile.joint_variance_scale, "foot": float(variant[5:])}
+        profile = dataclasses.replace(profile, joint_variance_scale=scale)
+    elif variant == "meanobs":
+        from kinect_ukf_ros.core.structured_ukf import StructuredUKF
+
+        orig = StructuredUKF.predict_observation
+
+        def predict_observation(self, R, hx):
+            h, zp, S = orig(self, R, hx)
+            return h, np.array(h[0]), S
+
+        patches.append((StructuredUKF, "predict_observation", predict_observation))
     elif variant == "nofoot":
         kwargs["drop_joints"] = ("foot_left", "foot_right")
     elif variant.startswith(("q", "kneeq", "ankleq", "hipq")):
@@ -142,8 +158,9 @@ def run_take(kinect_files, vicon_files, profile, variant: str, detail: bool = Fa
         k = chain.dof_names.index(n)
         col = np.array([r.angles_rad[k] for r in res])
         ukf[n] = np.where(rows >= 0, np.degrees(col[rows]), np.nan)
-    episodes = compare_take({"raw": raw, "ukf": ukf}, [read_vicon_angles(v) for v in vicon_files], starts,
-                            vicon_hz=VICON_RATE_HZ)
+    episodes = compare_take(
+        {"raw": raw, "ukf": ukf}, [read_vicon_angles(v) for v in vicon_files], starts, vicon_hz=VICON_RATE_HZ
+    )
     extras = {"raw": raw, "ukf": ukf, "starts": starts, "events": _events(chain, res, rows)}
     if detail:
         extras["log"] = [log[i] if i >= 0 else None for i in rows]
@@ -204,8 +221,17 @@ def attribute(episodes, extras) -> tuple[dict, dict]:
     return tot["ukf"], tot["raw"]
 
 
-MOVEMENTS = {"m01": ("deep squat", "30SCS"), "m02": ("hurdle step", "2MS"), "m05": ("sit to stand", "30SCS"),
-             "m06": ("straight-leg raise", "2MS")}
+MOVEMENTS = {
+    "m01": ("deep squat", "30SCS"),
+    "m02": ("hurdle step", "2MS"),
+    "m05": ("sit to stand", "30SCS"),
+    "m06": ("straight-leg raise", "2MS"),
+}
+
+
+def _jerk(x: np.ndarray) -> float:
+    d3 = np.diff(x, 3) * 27.0  # thousand deg/s^3 at 30 Hz
+    return float(np.sqrt(np.nanmean(d3**2)))
 
 
 def _job(args):
@@ -219,6 +245,11 @@ def _job(args):
         e["episode_start"] = int(extras["starts"][e["episode"] - 1] + e["lag_frames"])
         e["episode_frames"] = int(round(e["frames"]))
     shares = attribute(episodes, extras)
+    sides = {}
+    for side in ("left", "right"):
+        r, u = extras["raw"][f"knee_{side}_flexion"][30:], extras["ukf"][f"knee_{side}_flexion"][30:]
+        sides[side] = (float(np.nanpercentile(r, 95) - np.nanpercentile(r, 5)), _jerk(r), _jerk(u))
+    episodes[0]["sides"] = sides
     keep = {kk: extras[kk] for kk in ("raw", "ukf")} if detail else None
     if detail:
         keep.update(log=extras["log"], results=extras["results"], chain=extras["chain"])
@@ -234,22 +265,26 @@ def main(argv=None) -> int:
     p.add_argument("--variant", nargs="+", default=["base"])
     p.add_argument("--profile", help="one profile for every movement (default: evaluate --uiprmd's choice)")
     p.add_argument("--attribute", action="store_true")
+    p.add_argument("--sides", action="store_true", help="per take and side: the raw knee's range and both jerks")
     p.add_argument("--take", nargs=2, metavar=("MOVEMENT", "SUBJECT"))
     p.add_argument("--frames", type=int, default=0)
     p.add_argument("--side", default=None, help="--frames: left or right (default: the side with more jerk)")
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--plot", type=Path, help="write the knee RMSE against jerk/raw of every variant, per movement")
     a = p.parse_args(argv)
     takes = [t for t in uiprmd_takes(a.uiprmd) if t[0] in a.movements]
     if a.take:
         takes = [t for t in takes if (t[0], t[1]) == tuple(a.take)]
-    jobs = [(m, s, k, v, a.profile or MOVEMENTS[m][1], var, bool(a.frames)) for m, s, k, v in takes
-            for var in a.variant]
+    jobs = [
+        (m, s, k, v, a.profile or MOVEMENTS[m][1], var, bool(a.frames)) for m, s, k, v in takes for var in a.variant
+    ]
     if a.jobs > 1:
         with ProcessPoolExecutor(a.jobs) as pool:
             out = list(pool.map(_job, jobs))
     else:
         out = [_job(j) for j in jobs]
     print(f"{'movement':22s} {'variant':10s} {'knee RMSE':>9s} {'raw':>5s} {'jerk/raw':>8s} {'gross!raw':>9s}")
+    curves: dict = {}
     for m in a.movements:
         for var in a.variant:
             eps = [e for mm, _, vv, es, _, _ in out if mm == m and vv == var for e in es]
@@ -259,20 +294,59 @@ def main(argv=None) -> int:
             rr = np.median([e["raw"]["knee"]["rmse_deg"] for e in eps])
             jr = np.median([e["ukf"]["knee"]["jerk_deg_s3"] / e["raw"]["knee"]["jerk_deg_s3"] for e in eps])
             g = sum(e["ukf"]["knee"]["gross"] and not e["raw"]["knee"]["gross"] for e in eps)
+            curves.setdefault(m, {"raw": rr, "points": []})["points"].append((var, jr, rm))
             print(f"{m + ' ' + MOVEMENTS[m][0]:22s} {var:10s} {rm:9.2f} {rr:5.2f} {jr:8.2f} {g:9d}")
             if a.attribute:
-                su = {k: sum(sh[0][k] for mm, _, vv, _, sh, _ in out if mm == m and vv == var) for k in
-                      (*EVENTS, "plain")}
-                sr = {k: sum(sh[1][k] for mm, _, vv, _, sh, _ in out if mm == m and vv == var) for k in
-                      (*EVENTS, "plain")}
+                su = {
+                    k: sum(sh[0][k] for mm, _, vv, _, sh, _ in out if mm == m and vv == var) for k in (*EVENTS, "plain")
+                }
+                sr = {
+                    k: sum(sh[1][k] for mm, _, vv, _, sh, _ in out if mm == m and vv == var) for k in (*EVENTS, "plain")
+                }
                 tu, tr = sum(su.values()), sum(sr.values())
-                print("    share of summed squared jerk by the event its frames touch (ukf | raw); ukf/raw sum "
-                      f"{tu / tr:.2f}")
+                print(
+                    "    share of summed squared jerk by the event its frames touch (ukf | raw); ukf/raw sum "
+                    f"{tu / tr:.2f}"
+                )
                 print("    " + "  ".join(f"{k} {su[k] / tu:.2f}|{sr[k] / tr:.2f}" for k in (*EVENTS, "plain")))
+    if a.sides:
+        print("\nper take and side: raw knee range (p5-p95, deg), knee jerk raw -> ukf (k deg/s^3, the take after 1 s)")
+        for m, subj, var, eps, _, _ in out:
+            sd = eps[0]["sides"]
+            print(
+                f"  {m} {subj} {var:10s} "
+                + "  ".join(
+                    f"{s} range {v[0]:5.1f} jerk {v[1]:5.0f} -> {v[2]:5.0f} ({v[2] / v[1]:.2f})" for s, v in sd.items()
+                )
+            )
+    if a.plot:
+        _plot(curves, a.plot, a.profile)
     if a.frames:
-        for m, s, var, eps, _, keep in out:
+        for m, s, var, _eps, _, keep in out:
             _print_frames(m, s, var, keep, a.frames, a.side)
     return 0
+
+
+def _plot(curves: dict, path: Path, profile: str | None) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(4.2 * len(curves), 3.8), squeeze=False)
+    for ax, (m, c) in zip(axes[0], curves.items()):
+        pts = c["points"]
+        ax.plot([p[1] for p in pts], [p[2] for p in pts], "o-", color="tab:blue")
+        for var, x, y in pts:
+            ax.annotate(var, (x, y), textcoords="offset points", xytext=(3, 4), fontsize=7)
+        ax.axhline(c["raw"], color="grey", ls="--", lw=1, label="raw RMSE")
+        ax.axvline(0.5, color="tab:red", ls=":", lw=1, label="target jerk 0.5x raw")
+        ax.set_title(f"{m} {MOVEMENTS[m][0]} ({profile or MOVEMENTS[m][1]})", fontsize=9)
+        ax.set_xlabel("knee jerk / raw (median over episodes)")
+        ax.set_ylabel("knee RMSE against Vicon (deg, median)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def _print_frames(m, s, var, keep, n, side):
@@ -287,16 +361,18 @@ def _print_frames(m, s, var, keep, n, side):
     d3[:30] = 0
     print(f"\n{m} {s} {var} {name}: the {n} largest filtered third differences (k deg/s^3), frames j..j+3")
     for j in sorted(np.argsort(-np.nan_to_num(np.abs(d3)))[:n]):
-        print(f"  frames {j}-{j + 3}: d3 ukf {d3[j] / 1000:7.0f} raw {np.diff(raw[j:j + 4], 3)[0] * 27:7.0f}")
+        print(f"  frames {j}-{j + 3}: d3 ukf {d3[j] / 1000:7.0f} raw {np.diff(raw[j : j + 4], 3)[0] * 27:7.0f}")
         for i in range(j, j + 4):
             L, r = keep["log"][i], keep["results"][i]
             if L is None or r is None:
                 continue
             d = np.degrees
             post = d(L["post"][ai]) if "post" in L else np.nan
-            print(f"    {i}: raw {raw[i]:6.1f}  prior {d(L['prior'][ai]):6.1f} (sd {d(L['prior_sd'][ai]):5.1f}) "
-                  f"v {d(L['prior'][vi]):7.0f} (sd {d(L['prior_sd'][vi]):5.0f})  update {post:6.1f}  "
-                  f"out {ukf[i]:6.1f} v {d(r.velocities_rad_s[k]):7.0f}  gated {r.gated_mask:09b} n_obs {r.n_observed}")
+            print(
+                f"    {i}: raw {raw[i]:6.1f}  prior {d(L['prior'][ai]):6.1f} (sd {d(L['prior_sd'][ai]):5.1f}) "
+                f"v {d(L['prior'][vi]):7.0f} (sd {d(L['prior_sd'][vi]):5.0f})  update {post:6.1f}  "
+                f"out {ukf[i]:6.1f} v {d(r.velocities_rad_s[k]):7.0f}  gated {r.gated_mask:09b} n_obs {r.n_observed}"
+            )
 
 
 if __name__ == "__main__":
