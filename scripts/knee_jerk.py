@@ -14,6 +14,8 @@ flexion is the lower chain's), as ``kinect-ukf evaluate --uiprmd`` does, and pri
   "plain" rest; and the same shares for raw's jerk, for comparison;
 * with ``--sides``: per take and side, the raw knee's range and the raw and filtered knee jerk (the
   standing leg of a hurdle step or leg raise is the side with the small range);
+* with ``--bias``: how far the update's predicted observation (the unscented mean of the joint
+  positions over the prior) lies from the joint positions of the prior mean, per joint;
 * with ``--frames N``: the N frames with the largest filtered third difference of one take
   (``--take m02 s01``), with the prior and posterior knee angle and velocity and their SDs.
 
@@ -113,6 +115,20 @@ def run_take(kinect_files, vicon_files, profile, variant: str, detail: bool = Fa
     from kinect_ukf_ros.io.uiprmd import VICON_RATE_HZ, read_episodes, read_vicon_angles
 
     profile, kwargs, patches = _variant_setup(variant, profile)
+    bias: list[np.ndarray] = []  # |unscented mean of the observation - kinematics of the prior mean| per joint
+    inner_predict_observation = StructuredUKF.predict_observation
+    for obj, name, value in patches:
+        if obj is StructuredUKF and name == "predict_observation":
+            inner_predict_observation = value
+
+    def predict_observation(self, R, hx):
+        h, zp, S = inner_predict_observation(self, R, hx)
+        if zp.size == 27:  # all nine joints of the lower chain
+            bias.append(np.linalg.norm((zp - h[0]).reshape(-1, 3), axis=1))
+        return h, zp, S
+
+    patches = [p for p in patches if not (p[0] is StructuredUKF and p[1] == "predict_observation")]
+    patches.append((StructuredUKF, "predict_observation", predict_observation))
     saved = [(obj, name, getattr(obj, name)) for obj, name, _ in patches]
     log: list[dict] = []
     if detail:
@@ -162,6 +178,7 @@ def run_take(kinect_files, vicon_files, profile, variant: str, detail: bool = Fa
         {"raw": raw, "ukf": ukf}, [read_vicon_angles(v) for v in vicon_files], starts, vicon_hz=VICON_RATE_HZ
     )
     extras = {"raw": raw, "ukf": ukf, "starts": starts, "events": _events(chain, res, rows)}
+    extras["bias"] = (chain.joint_names, np.median(bias[30:], axis=0) if len(bias) > 30 else None)
     if detail:
         extras["log"] = [log[i] if i >= 0 else None for i in rows]
         extras["chain"] = chain
@@ -250,6 +267,7 @@ def _job(args):
         r, u = extras["raw"][f"knee_{side}_flexion"][30:], extras["ukf"][f"knee_{side}_flexion"][30:]
         sides[side] = (float(np.nanpercentile(r, 95) - np.nanpercentile(r, 5)), _jerk(r), _jerk(u))
     episodes[0]["sides"] = sides
+    episodes[0]["bias"] = extras["bias"]
     keep = {kk: extras[kk] for kk in ("raw", "ukf")} if detail else None
     if detail:
         keep.update(log=extras["log"], results=extras["results"], chain=extras["chain"])
@@ -265,6 +283,9 @@ def main(argv=None) -> int:
     p.add_argument("--variant", nargs="+", default=["base"])
     p.add_argument("--profile", help="one profile for every movement (default: evaluate --uiprmd's choice)")
     p.add_argument("--attribute", action="store_true")
+    p.add_argument(
+        "--bias", action="store_true", help="the unscented predicted observation's offset from H(prior mean)"
+    )
     p.add_argument("--sides", action="store_true", help="per take and side: the raw knee's range and both jerks")
     p.add_argument("--take", nargs=2, metavar=("MOVEMENT", "SUBJECT"))
     p.add_argument("--frames", type=int, default=0)
@@ -309,6 +330,19 @@ def main(argv=None) -> int:
                     f"{tu / tr:.2f}"
                 )
                 print("    " + "  ".join(f"{k} {su[k] / tu:.2f}|{sr[k] / tr:.2f}" for k in (*EVENTS, "plain")))
+    if a.bias:
+        print("\nmedian per take of |unscented predicted observation - H(prior mean)| (mm), frames with all")
+        print("nine joints, after the first 30; then the median over the takes")
+        for m in a.movements:
+            for var in a.variant:
+                got = [
+                    eps[0]["bias"]
+                    for mm, _, vv, eps, _, _ in out
+                    if mm == m and vv == var and eps[0]["bias"][1] is not None
+                ]
+                if got:
+                    med = np.median([b for _, b in got], axis=0)
+                    print(f"  {m} {var:10s} " + "  ".join(f"{n} {1000 * v:.1f}" for n, v in zip(got[0][0], med)))
     if a.sides:
         print("\nper take and side: raw knee range (p5-p95, deg), knee jerk raw -> ukf (k deg/s^3, the take after 1 s)")
         for m, subj, var, eps, _, _ in out:
