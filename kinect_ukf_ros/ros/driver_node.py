@@ -51,7 +51,7 @@ from . import conversions as conv
 from . import graph
 from . import param_checks as pc
 from .kinect_source import KinectUnavailable, frame_from_body_frame, open_kinect
-from .node_util import FRAME_QOS, LATCHED_QOS, declare, refusal, run
+from .node_util import FRAME_QOS, LATCHED_QOS, declare, profiled, refusal, run
 
 REPLAY_HINT = (
     "use source:=replay file:=<recording> to play a recording instead (e.g. `kinect-ukf launch --replay FILE`)"
@@ -296,7 +296,8 @@ class DriverNode(Node):
         """The replay, ended quietly when a stop signal shuts the context down under it (its next
         publish then fails with "context is invalid": a clean stop, not a crash)."""
         try:
-            self._replay_loop()
+            with profiled(f"{self.get_name()}.replay"):
+                self._replay_loop()
         except Exception:
             if self.context.ok():
                 raise

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import inspect
+import os
 import signal
 import sys
 from collections.abc import Callable
+from contextlib import contextmanager
 from typing import Any
 
 import rclpy
@@ -162,6 +164,34 @@ def make_executor(name: str = DEFAULT_EXECUTOR, context=None):
     return SingleThreadedExecutor(context=context)
 
 
+#: Environment variable naming a folder: each node (and the driver's replay thread) then runs under
+#: cProfile with the thread's CPU clock and writes ``<folder>/<label>.<pid>.prof`` as it stops (a developer
+#: tool, docs/speed.md; unset or empty: no profiler).
+PROFILE_ENV = "KINECT_UKF_PROFILE"
+
+
+@contextmanager
+def profiled(label: str, environ=None):
+    """Profile the calling thread while inside, when :data:`PROFILE_ENV` names a folder (in ``environ``,
+    default ``os.environ``): cProfile timed by ``time.thread_time`` (CPU, so waiting costs nothing),
+    the stats written on leaving to ``<folder>/<label>.<pid>.prof`` (``pstats`` reads them)."""
+    folder = (os.environ if environ is None else environ).get(PROFILE_ENV, "")
+    if not folder:
+        yield
+        return
+    import cProfile
+    import time
+
+    prof = cProfile.Profile(time.thread_time)
+    prof.enable()
+    try:
+        yield
+    finally:
+        prof.disable()
+        os.makedirs(folder, exist_ok=True)
+        prof.dump_stats(os.path.join(folder, f"{label}.{os.getpid()}.prof"))
+
+
 def with_message_info(callback: Callable[[Any, Any], None]) -> Callable[..., None]:
     """``callback(msg, info)`` as a subscription callback that every executor calls with the message
     info: rclpy's stock executors call it as ``(msg, info)``, the EventsExecutor of rclpy 7.1 (Jazzy)
@@ -198,6 +228,25 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
+#: Seconds between two looks at ``node.done`` while spinning.
+DONE_POLL_S = 0.1
+
+
+def _spin(executor, kind: str, node: Node) -> None:
+    """Spin until the node's context shuts down or ``node.done``. The EventsExecutor runs every callback due
+    within each :data:`DONE_POLL_S` in one call (its ``spin_once`` returns to Python after each one);
+    the SingleThreadedExecutor has no such call and is spun once at a time."""
+    if kind == "events":
+        from rclpy.task import Future
+
+        never = Future()  # never done: spin_until_future_complete is then "spin for timeout_sec"
+        while node.context.ok() and not getattr(node, "done", False):
+            executor.spin_until_future_complete(never, timeout_sec=DONE_POLL_S)
+        return
+    while node.context.ok() and not getattr(node, "done", False):
+        executor.spin_once(timeout_sec=DONE_POLL_S)
+
+
 def _run(node_factory: Callable[[], Node], args: list[str] | None) -> int:
     rclpy.init(args=sys.argv if args is None else args)
     node = executor = None
@@ -207,8 +256,8 @@ def _run(node_factory: Callable[[], Node], args: list[str] | None) -> int:
         node = node_factory()
         executor = make_executor(executor_kind)
         executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "done", False):
-            executor.spin_once(timeout_sec=0.1)
+        with profiled(node.get_name()):
+            _spin(executor, executor_kind, node)
         code = int(getattr(node, "exit_code", 0))
     except StartupError as exc:
         rclpy.logging.get_logger("kinect_ukf").error(str(exc))
