@@ -240,6 +240,78 @@ def test_points_and_markers_decode_to_the_same_frames_over_a_whole_recording():
             np.testing.assert_array_equal(x.orientations_wxyz[known], y.orientations_wxyz[known])
 
 
+def test_points_bytes_are_the_documented_layout_point_by_point():
+    """points_from_frame (filled per body in place) against the layout written out joint by joint with
+    struct: the same bytes, for frames of 0-6 bodies with missing joints, odd states, any 64-bit id."""
+    import struct
+
+    from kinect_ukf_ros.core.skeleton import Frame
+    from kinect_ukf_ros.io import body_points
+
+    def reference(frame, slots):
+        out = b""
+        for b, slot in zip(frame.bodies, slots):
+            tid = int(b.tracking_id) & (2**64 - 1)
+            for j in range(25):
+                p, q = b.positions_m[j], b.orientations_wxyz[j]
+                if not np.isfinite(p).all():
+                    continue
+                q = q if np.isfinite(q).all() else np.full(4, np.nan)
+                out += struct.pack("<7dQ3B5x", *p, q[1], q[2], q[3], q[0], tid, j, int(b.states[j]) & 255, slot & 255)
+        return out
+
+    rng = np.random.default_rng(8)
+    for k in range(60):
+        frame = make_frame(seed=k, n_bodies=k % 7) if k % 7 else Frame(0.0, [])
+        for b in frame.bodies:
+            b.positions_m[rng.random(25) < 0.2] = np.nan
+            b.orientations_wxyz[rng.random(25) < 0.2, rng.integers(4)] = np.inf
+            b.tracking_id = int(rng.integers(-(2**62), 2**62)) * (1 if k % 3 else 2)
+        slots = list(rng.permutation(6)[: len(frame.bodies)])
+        packed = body_points.points_from_frame(frame, slots)
+        assert packed.dtype == body_points.POINT_DTYPE
+        sent = reference(frame, [int(s) for s in slots])
+        assert packed.tobytes() == sent and len(packed) * 72 == len(sent)
+
+
+def test_own_cloud_layout_decodes_as_the_general_reader_does():
+    """This package's layout is read as float64 slots and bytes; the same points declared field by field in
+    another order (so read by the general, field-by-field path) decode to the same frame, also with joint
+    ids and states out of range and repeated joints."""
+    from types import SimpleNamespace as F
+
+    from kinect_ukf_ros.io import body_points
+
+    own = [F(name=n, offset=o, datatype=t) for n, o, t in body_points.FIELDS]
+    shuffled = own[::-1]
+    rng = np.random.default_rng(9)
+    stamp = F(sec=3, nanosec=4)
+    for k in range(60):
+        frame = make_frame(seed=k, n_bodies=1 + k % 4)
+        for b in frame.bodies:
+            b.positions_m[rng.random(25) < 0.2] = np.nan
+            b.orientations_wxyz[rng.random(25) < 0.2, rng.integers(4)] = np.nan
+        data = bytearray(body_points.points_from_frame(frame).tobytes())
+        raw = np.frombuffer(data, np.uint8).reshape(-1, 72)
+        n = len(raw)
+        raw[rng.random(n) < 0.1, 64] = 200  # no joint
+        raw[rng.random(n) < 0.1, 65] = 9  # no state
+        raw[1, 64] = raw[0, 64]  # a joint twice
+        a = body_points.frame_from_cloud_fields(own, bytes(data), n, 1, 72, False, stamp, "cam", 5)
+        b = body_points.frame_from_cloud_fields(shuffled, bytes(data), n, 1, 72, False, stamp, "cam", 5)
+        assert (a.stamp_ns, a.body_indices, a.dropped_unknown_id, a.dropped_non_finite) == (
+            b.stamp_ns,
+            b.body_indices,
+            b.dropped_unknown_id,
+            b.dropped_non_finite,
+        )
+        assert a.dropped_unknown_id == int((raw[:, 64] >= 25).sum())
+        assert len(a.frame.bodies) == len(b.frame.bodies) == len(frame.bodies)
+        for x, y in zip(a.frame.bodies, b.frame.bodies):
+            _bodies_equal(x, y)
+            assert x.positions_m.dtype == y.positions_m.dtype and x.states.dtype == y.states.dtype
+
+
 def test_empty_cloud_carries_the_stamp():
     from kinect_ukf_ros.core.skeleton import Frame
     from kinect_ukf_ros.ros import conversions as conv

@@ -101,27 +101,32 @@ def points_from_frame(frame: Frame, body_indices: Iterable[int] | None = None) -
     bodies = frame.bodies
     if not bodies:
         return np.zeros(0, POINT_DTYPE)
-    slots = np.arange(len(bodies)) if body_indices is None else np.asarray(list(body_indices), dtype=np.int64)
-    pos = np.stack([b.positions_m for b in bodies]).reshape(-1, 3)
-    quat_wxyz = np.stack([b.orientations_wxyz for b in bodies]).reshape(-1, 4)
-    states = np.stack([np.asarray(b.states) for b in bodies]).reshape(-1)
-    ids = np.repeat(np.array([int(b.tracking_id) & _MASK64 for b in bodies], dtype=np.uint64), N_JOINTS)
-    keep = np.isfinite(pos).all(axis=1)
-    out = np.zeros(int(keep.sum()), POINT_DTYPE)
-    out["x"], out["y"], out["z"] = pos[keep].T
-    q = quat_wxyz[keep]
-    q[~np.isfinite(q).all(axis=1)] = np.nan
-    out["qx"], out["qy"], out["qz"], out["qw"] = q[:, 1], q[:, 2], q[:, 3], q[:, 0]
-    ids = ids[keep]
-    out["tracking_id_lo"] = (ids & np.uint64(0xFFFFFFFF)).astype(np.uint32)
-    out["tracking_id_hi"] = (ids >> np.uint64(32)).astype(np.uint32).view(np.int32)
-    out["joint"] = np.tile(np.arange(N_JOINTS), len(bodies))[keep]
-    out["state"] = states[keep]
-    out["body"] = np.repeat(slots, N_JOINTS)[keep]
-    return out
+    # Each point is 9 float64 slots: x y z qx qy qz qw, the tracking id (int64 of lo | hi << 32), then the
+    # bytes joint, state, body and padding; filled per body in place, then the joints with a position kept.
+    slots = range(len(bodies)) if body_indices is None else list(body_indices)
+    raw = np.zeros((len(bodies), N_JOINTS, 9))
+    ids = raw.view(np.int64)
+    small = raw.view(np.uint8).reshape(len(bodies), N_JOINTS, POINT_STEP)
+    for k, (b, slot) in enumerate(zip(bodies, slots)):
+        raw[k, :, :3] = b.positions_m
+        q = b.orientations_wxyz
+        raw[k, :, 3:6] = q[:, 1:]
+        raw[k, :, 6] = q[:, 0]
+        ids[k, :, 7] = np.array(int(b.tracking_id) & _MASK64, dtype=np.uint64).view(np.int64)
+        small[k, :, 65] = b.states
+        small[k, :, 66] = np.asarray(slot, dtype=np.int64)
+    small[:, :, 64] = _JOINT_INDEX_U8
+    raw = raw.reshape(-1, 9)
+    quat = raw[:, 3:7]
+    quat[~np.isfinite(quat).all(axis=1)] = np.nan
+    return raw[np.isfinite(raw[:, :3]).all(axis=1)].view(POINT_DTYPE).reshape(-1)
+
+
+_JOINT_INDEX_U8 = np.arange(N_JOINTS, dtype=np.uint8)
 
 
 _DTYPES: dict[tuple, np.dtype] = {}  # layouts seen (one or two per publisher), so each message costs no dtype build
+_DTYPES[(FIELDS, POINT_STEP, False)] = POINT_DTYPE  # this package's own: read by _own_columns
 
 
 def _field_dtype(fields: Iterable[Any], point_step: int, big_endian: bool) -> np.dtype:
@@ -151,6 +156,47 @@ def _build_dtype(fields: tuple, point_step: int, big_endian: bool) -> np.dtype:
         return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(point_step)})
     except ValueError as exc:  # a field beyond point_step
         raise CloudLayoutError(f"PointCloud2 fields do not fit point_step {point_step}: {exc}") from None
+
+
+def _columns(buf: np.ndarray, n: int, dtype: np.dtype) -> tuple:
+    """``(pos, joint, slot, tid, quat, state)`` of the ``n`` points in ``buf`` read with ``dtype`` (any layout
+    with the required fields): positions (n, 3) float; joint, body slot and tracking id int64 (joint -1
+    for a negative index); quaternion (n, 4) w x y z, NaN rows where any part is not finite; state int8,
+    0 where out of range."""
+    pts = buf[: n * dtype.itemsize].view(dtype) if n else np.zeros(0, dtype)
+    names = dtype.names
+    pos = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(float)
+    joint = pts["joint"].astype(np.int64)
+    joint[joint < 0] = N_JOINTS  # a negative index is out of range too
+    slot = pts["body"].astype(np.int64) if "body" in names else np.zeros(n, np.int64)
+    if "tracking_id_lo" in names and "tracking_id_hi" in names:
+        tid = (pts["tracking_id_hi"].astype(np.int64) << 32) | (pts["tracking_id_lo"].astype(np.int64) & 0xFFFFFFFF)
+    else:
+        tid = slot.copy()
+    if all(k in names for k in ("qx", "qy", "qz", "qw")):
+        quat = np.stack([pts["qw"], pts["qx"], pts["qy"], pts["qz"]], axis=1).astype(float)
+        quat[~np.isfinite(quat).all(axis=1)] = np.nan
+    else:
+        quat = np.full((n, 4), np.nan)
+    if "state" in names:
+        state = pts["state"].astype(np.int64)
+        state = np.where((state >= 0) & (state <= int(TrackingState.TRACKED)), state, 0).astype(np.int8)
+    else:
+        state = np.full(n, int(TrackingState.TRACKED), np.int8)
+    return pos, joint, slot, tid, quat, state
+
+
+def _own_columns(buf: np.ndarray, n: int) -> tuple:
+    """:func:`_columns` of points in this package's own layout (:data:`POINT_DTYPE`), read as 9 float64
+    slots and bytes per point instead of field by field: the same values."""
+    raw = buf[: n * POINT_STEP]
+    slots = raw.view("<f8").reshape(n, 9)
+    small = raw.reshape(n, POINT_STEP)
+    quat = slots[:, (6, 3, 4, 5)]
+    quat[~np.isfinite(quat).all(axis=1)] = np.nan
+    state = small[:, 65]
+    state = np.where(state <= int(TrackingState.TRACKED), state, 0).astype(np.int8)
+    return slots[:, :3], small[:, 64], small[:, 66], raw.view("<i8").reshape(n, 9)[:, 7], quat, state
 
 
 def _body_groups(slot: np.ndarray, tid: np.ndarray) -> list[tuple[Any, Any, Any]]:
@@ -225,28 +271,13 @@ def frame_from_cloud_fields(
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size < n * dtype.itemsize:
         raise CloudLayoutError(f"PointCloud2 of {n} points of {dtype.itemsize} bytes holds only {buf.size} bytes")
-    pts = buf[: n * dtype.itemsize].view(dtype) if n else np.zeros(0, dtype)
-    names = dtype.names
-    pos = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(float)
-    joint = pts["joint"].astype(np.int64)
-    known = (joint >= 0) & (joint < N_JOINTS)
+    if dtype is POINT_DTYPE:
+        pos, joint, slot, tid, quat, state = _own_columns(buf, n)
+    else:
+        pos, joint, slot, tid, quat, state = _columns(buf, n, dtype)
+    known = joint < N_JOINTS
     finite = np.isfinite(pos).all(axis=1)
     use = known & finite
-    slot = pts["body"].astype(np.int64) if "body" in names else np.zeros(n, np.int64)
-    if "tracking_id_lo" in names and "tracking_id_hi" in names:
-        tid = (pts["tracking_id_hi"].astype(np.int64) << 32) | (pts["tracking_id_lo"].astype(np.int64) & 0xFFFFFFFF)
-    else:
-        tid = slot.copy()
-    if all(k in names for k in ("qx", "qy", "qz", "qw")):
-        quat = np.stack([pts["qw"], pts["qx"], pts["qy"], pts["qz"]], axis=1).astype(float)
-        quat[~np.isfinite(quat).all(axis=1)] = np.nan
-    else:
-        quat = np.full((n, 4), np.nan)
-    if "state" in names:
-        state = pts["state"].astype(np.int64)
-        state = np.where((state >= 0) & (state <= int(TrackingState.TRACKED)), state, 0).astype(np.int8)
-    else:
-        state = np.full(n, int(TrackingState.TRACKED), np.int8)
     bodies = []
     slots = []
     if use.any():
