@@ -41,10 +41,12 @@ inverse.
 
 from __future__ import annotations
 
+import array
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
-from sensor_msgs.msg import PointCloud2, PointField
+from sensor_msgs.msg import JointState, PointCloud2, PointField
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -285,34 +287,33 @@ def state_msg_from_result(
     time_jumps_back: int = 0,
 ):
     """sensor_msgs/JointState of one StepResult (layout above); positions turned into ``axes``."""
-    from sensor_msgs.msg import JointState
-
-    n_dof = len(chain.dof_names)
+    n_dof, n_link, n_joint = len(chain.dof_names), len(chain.link_names), len(chain.joint_names)
+    at = n_dof + n_link + 3 * n_joint + 3  # where the frame's values begin
+    sd_at = at + len(FRAME_VALUES) + len(COUNTER_NAMES)
+    # position and velocity side by side, filled in place (one buffer, no list per part)
+    out = np.zeros((2, sd_at + n_dof + len(STATE_EXTRAS)))
+    position, velocity = out
+    position[:n_dof] = result.angles_rad
+    position[n_dof : n_dof + n_link] = result.lengths_m
+    joints = np.asarray(result.positions_m, dtype=float).reshape(-1, 3)
+    position[n_dof + n_link : at - 3] = input_axes_from_kinect(joints, axes).reshape(-1)
+    position[at - 3 : at] = input_axes_from_kinect(result.root_velocity_m_s, axes)
+    position[at : at + 4] = (result.nis, result.n_observed, bool(result.predict_only), result.n_gated)
+    position[at + 4 : sd_at] = [getattr(result, k) for k in COUNTER_NAMES]
     angle_sd = getattr(result, "angle_sd_rad", None)
     vel_sd = getattr(result, "velocity_sd_rad_s", None)
-    angle_sd = np.zeros(n_dof) if angle_sd is None else np.asarray(angle_sd, dtype=float)
-    vel_sd = np.zeros(n_dof) if vel_sd is None else np.asarray(vel_sd, dtype=float)
-    position = np.concatenate(
-        [
-            np.asarray(result.angles_rad, dtype=float),
-            np.asarray(result.lengths_m, dtype=float),
-            input_axes_from_kinect(np.asarray(result.positions_m, dtype=float).reshape(-1, 3), axes).reshape(-1),
-            input_axes_from_kinect(result.root_velocity_m_s, axes),
-            [float(result.nis), float(result.n_observed), float(bool(result.predict_only)), float(result.n_gated)],
-            [float(getattr(result, k)) for k in COUNTER_NAMES],
-            angle_sd,
-            [float(CONVENTIONS.index(axes)), *_person_halves(person_id), float(time_jumps_back)],
-        ]
-    )
-    velocity = np.zeros(len(position))
-    velocity[:n_dof] = np.asarray(result.velocities_rad_s, dtype=float)
-    sd_at = n_dof + len(chain.link_names) + 3 * len(chain.joint_names) + 3 + len(FRAME_VALUES) + len(COUNTER_NAMES)
-    velocity[sd_at : sd_at + n_dof] = vel_sd
+    if angle_sd is not None:
+        position[sd_at : sd_at + n_dof] = angle_sd
+    if vel_sd is not None:
+        velocity[sd_at : sd_at + n_dof] = vel_sd
+    position[sd_at + n_dof :] = (CONVENTIONS.index(axes), *_person_halves(person_id), time_jumps_back)
+    velocity[:n_dof] = result.velocities_rad_s
+    out[~np.isfinite(out)] = 0.0  # never publish NaN
     msg = JointState()
     msg.header = Header(stamp=stamp, frame_id=frame_id)
     msg.name = state_names(chain)
-    msg.position = finite_or_zero(position)
-    msg.velocity = finite_or_zero(velocity)
+    msg.position = array.array("d", position.tobytes())
+    msg.velocity = array.array("d", velocity.tobytes())
     return msg
 
 

@@ -43,6 +43,7 @@ their other chain. The driver's status (kinect/driver_status) is carried as ``<m
 
 from __future__ import annotations
 
+import array
 import json
 import sys
 import time
@@ -449,8 +450,8 @@ class MergerNode(Node):
             JointState(
                 header=header,
                 name=list(merged.dof_names),
-                position=np.asarray(merged.angles_rad, dtype=float).tolist(),
-                velocity=np.asarray(merged.velocities_rad_s, dtype=float).tolist(),
+                position=array.array("d", np.asarray(merged.angles_rad, dtype=float).tobytes()),
+                velocity=array.array("d", np.asarray(merged.velocities_rad_s, dtype=float).tobytes()),
             )
         )
         # The other per-frame outputs (volatile: nobody would get a frame sent before subscribing) are built
