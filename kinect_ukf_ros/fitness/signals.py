@@ -122,18 +122,23 @@ class TableReader:
         row = np.asarray(row, dtype=float)
         i = self._i
         pos = {j: row[k] for j, k in self._pos.items()}
-        observed = row[i["observed_lower"]]
-        quality = float(np.clip(observed / N_LOWER, 0.0, 1.0)) if np.isfinite(observed) else 0.0
+        observed = float(row[i["observed_lower"]])
+        quality = min(max(observed / N_LOWER, 0.0), 1.0) if np.isfinite(observed) else 0.0
         return Sample(
             time_s=float(row[i["time"]]),
             knee_flexion_rad={s: float(row[i[f"knee_{s}_flexion"]]) for s in SIDES},
             hip_flexion_rad={s: float(row[i[f"hip_{s}_flexion"]]) for s in SIDES},
             positions_m=pos,
-            thigh_length_m=float(np.mean([row[i[f"length_hip_{s}_knee_{s}"]] for s in SIDES])),
-            shank_length_m=float(np.mean([row[i[f"length_knee_{s}_ankle_{s}"]] for s in SIDES])),
+            thigh_length_m=_mean2(row[i["length_hip_left_knee_left"]], row[i["length_hip_right_knee_right"]]),
+            shank_length_m=_mean2(row[i["length_knee_left_ankle_left"]], row[i["length_knee_right_ankle_right"]]),
             heading_rad=heading_from_hips_rad(pos["hip_left"], pos["hip_right"]),
             quality=quality,
         )
+
+
+def _mean2(a, b) -> float:
+    """``float(np.mean([a, b]))`` to the bit (numpy sums from 0.0, then divides), without numpy's per-call cost."""
+    return ((0.0 + float(a)) + float(b)) / 2
 
 
 def samples_from_table(columns: Sequence[str], table: np.ndarray) -> Iterator[Sample]:
