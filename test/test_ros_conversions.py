@@ -362,3 +362,96 @@ def test_foreign_cloud_layouts_are_read_by_field_name():
     msg.width = 5  # more points than bytes
     with pytest.raises(CloudLayoutError, match="holds only 64 bytes"):
         conv.frame_from_points(msg)
+
+
+# --- serialized messages read from their bytes (ros/cdr.py) -----------------------------------
+
+
+def _decoded_equal(a, b):
+    assert (a.stamp_ns, a.frame_id, a.body_indices, a.dropped_unknown_id, a.dropped_non_finite, a.axes) == (
+        b.stamp_ns,
+        b.frame_id,
+        b.body_indices,
+        b.dropped_unknown_id,
+        b.dropped_non_finite,
+        b.axes,
+    )
+    assert (a.stamp.sec, a.stamp.nanosec, a.frame.time_s) == (b.stamp.sec, b.stamp.nanosec, b.frame.time_s)
+    assert len(a.frame.bodies) == len(b.frame.bodies)
+    for x, y in zip(a.frame.bodies, b.frame.bodies):
+        _bodies_equal(x, y)
+
+
+def test_a_serialized_cloud_reads_as_the_deserialized_message_does():
+    """frame_from_serialized_points (the filters' raw subscription) against rclpy's own deserialization
+    and frame_from_points: frames of 0-6 bodies, frame_ids of every length modulo the CDR alignment,
+    another publisher's field layout, and the same layout bytes again (recognised, not parsed again)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import PointCloud2, PointField
+
+    from kinect_ukf_ros.core.skeleton import Frame
+    from kinect_ukf_ros.ros import conversions as conv
+
+    for k in range(40):
+        frame = make_frame(seed=k, n_bodies=k % 7) if k % 9 else Frame(0.0, [])
+        stamp = conv.time_msg_from_ns(1_797_000_000_000_000_000 + k * 33_333_333)
+        msg = conv.points_msg_from_frame(frame, stamp, "cam" + "x" * (k % 9), list(range(len(frame.bodies))))
+        if k % 5 == 4:  # a foreign publisher: the same points, fields declared in reverse order
+            msg.fields = list(reversed(msg.fields))
+        raw = serialize_message(msg)
+        a = conv.frame_from_serialized_points(raw, origin_ns=1_797_000_000_000_000_000)
+        b = conv.frame_from_points(deserialize_message(raw, PointCloud2), origin_ns=1_797_000_000_000_000_000)
+        _decoded_equal(a, b)
+    # a layout without the joint field is refused as a bad cloud either way
+    msg = conv.points_msg_from_frame(make_frame(), conv.time_msg_from_ns(5), "cam")
+    msg.fields = [f for f in msg.fields if f.name != "joint"] + [PointField(name="j", offset=64, datatype=2, count=1)]
+    with pytest.raises(conv.CloudLayoutError, match="joint"):
+        conv.frame_from_serialized_points(serialize_message(msg))
+
+
+def test_serialized_bytes_that_end_early_are_a_bad_cloud_not_a_crash():
+    from rclpy.serialization import serialize_message
+
+    from kinect_ukf_ros.ros import conversions as conv
+
+    raw = serialize_message(conv.points_msg_from_frame(make_frame(n_bodies=1), conv.time_msg_from_ns(5), "cam"))
+    for cut in (3, 8, 17, 30, 60, 200, len(raw) - 1900):
+        with pytest.raises(conv.CloudLayoutError):
+            conv.frame_from_serialized_points(raw[:cut])
+    with pytest.raises(conv.CloudLayoutError):  # not little-endian CDR, and not a cloud rclpy can read either
+        conv.frame_from_serialized_points(b"\x00\x00\x00\x00" + raw[4:60])
+
+
+def test_a_serialized_joint_state_reads_as_the_deserialized_message_does():
+    """cdr.state_fields (the merger's raw subscription) against rclpy: names, position, velocity, effort (empty
+    ones too) and the header, for frame_ids of every length modulo the alignment; repeated names give the
+    same list object (the layout is looked up once)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from kinect_ukf_ros.ros import cdr
+    from kinect_ukf_ros.ros import conversions as conv
+
+    rng = np.random.default_rng(11)
+    for k in range(60):
+        n = int(rng.integers(0, 12))
+        names = [("j" * int(rng.integers(1, 6))) + str(i) for i in range(n)] if k % 3 else ["a", "bb", "ccc"][: n % 4]
+        msg = JointState(name=names)
+        msg.header.stamp = conv.time_msg_from_ns(10**18 + k)
+        msg.header.frame_id = "f" * (k % 9)
+        msg.position = rng.normal(size=len(names)).tolist()
+        msg.velocity = rng.normal(size=len(names) if k % 2 else 0).tolist()
+        msg.effort = rng.normal(size=k % 3).tolist()
+        raw = serialize_message(msg)
+        got = cdr.state_fields(raw)
+        ref = deserialize_message(raw, JointState)
+        assert (got["sec"], got["nanosec"], got["frame_id"]) == (
+            ref.header.stamp.sec,
+            ref.header.stamp.nanosec,
+            ref.header.frame_id,
+        )
+        assert got["name"] == list(ref.name)
+        for f in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(got[f], np.asarray(getattr(ref, f)))
+        assert cdr.state_fields(raw)["name"] is got["name"]  # the same names again: recognised, not parsed
+    assert cdr.state_fields(b"\x00\x00\x00\x00" + raw[4:]) is None  # big-endian CDR: left to rclpy

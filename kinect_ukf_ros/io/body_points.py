@@ -129,7 +129,9 @@ _DTYPES: dict[tuple, np.dtype] = {}  # layouts seen (one or two per publisher), 
 _DTYPES[(FIELDS, POINT_STEP, False)] = POINT_DTYPE  # this package's own: read by _own_columns
 
 
-def _field_dtype(fields: Iterable[Any], point_step: int, big_endian: bool) -> np.dtype:
+def layout_dtype(fields: Iterable[Any], point_step: int, big_endian: bool) -> np.dtype:
+    """The numpy dtype of one point of a cloud with ``fields`` (PointField-shaped), ``point_step`` and byte
+    order; this package's own layout gives :data:`POINT_DTYPE`. Raises CloudLayoutError (module docstring)."""
     key = (tuple((f.name, int(f.offset), int(f.datatype)) for f in fields), int(point_step), bool(big_endian))
     dtype = _DTYPES.get(key)
     if dtype is None:
@@ -266,8 +268,15 @@ def frame_from_cloud_fields(
     CloudLayoutError
         A required field missing, or fewer bytes than ``width * height * point_step``.
     """
-    dtype = _field_dtype(fields, point_step, bool(is_bigendian))
-    n = int(width) * int(height)
+    dtype = layout_dtype(fields, point_step, bool(is_bigendian))
+    return frame_from_points_dtype(dtype, data, int(width) * int(height), stamp, frame_id, origin_ns)
+
+
+def frame_from_points_dtype(
+    dtype: np.dtype, data, n: int, stamp: Any, frame_id: str, origin_ns: int = 0
+) -> DecodedFrame:
+    """:func:`frame_from_cloud_fields` of ``n`` points of the layout :func:`layout_dtype` gave ``dtype``
+    (for a reader that knows the layout of a run of messages)."""
     buf = np.frombuffer(data, dtype=np.uint8)
     if buf.size < n * dtype.itemsize:
         raise CloudLayoutError(f"PointCloud2 of {n} points of {dtype.itemsize} bytes holds only {buf.size} bytes")

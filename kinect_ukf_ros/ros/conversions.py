@@ -202,6 +202,46 @@ def frame_from_points(msg: PointCloud2, origin_ns: int = 0) -> DecodedFrame:
     return body_points.frame_from_cloud(msg, origin_ns)
 
 
+_CLOUD_DTYPES: dict[tuple, tuple] = {}  # (id of a cdr field list, point_step, big-endian) -> (the list, its dtype)
+
+
+def frame_from_serialized_points(raw: bytes, origin_ns: int = 0) -> DecodedFrame:
+    """:func:`frame_from_points` of a serialized PointCloud2 (a ``raw=True`` subscription's message), read
+    straight from the bytes (:mod:`.cdr`); bytes that are not little-endian CDR are deserialized by rclpy
+    first. Raises CloudLayoutError for a cloud that is not a skeleton frame or bytes that end early."""
+    from . import cdr
+
+    try:
+        f = cdr.cloud_fields(raw)
+    except cdr.SerializedError as exc:
+        raise CloudLayoutError(f"PointCloud2 bytes: {exc}") from None
+    if f is None:
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(raw, PointCloud2)
+        except Exception as exc:  # whatever rclpy raises for bytes it cannot read
+            raise CloudLayoutError(f"PointCloud2 bytes that do not deserialize: {exc}") from None
+        return frame_from_points(msg, origin_ns)
+    fields = f["fields"]
+    # cdr returns one list object per run of identical field bytes; the entry holds it, so its id stays its own.
+    key = (id(fields), f["point_step"], f["is_bigendian"])
+    entry = _CLOUD_DTYPES.get(key)
+    if entry is None or entry[0] is not fields:
+        if len(_CLOUD_DTYPES) > 32:
+            _CLOUD_DTYPES.clear()
+        entry = _CLOUD_DTYPES[key] = (fields, body_points.layout_dtype(fields, f["point_step"], f["is_bigendian"]))
+    dtype = entry[1]
+    return body_points.frame_from_points_dtype(
+        dtype,
+        f["data"],
+        f["width"] * f["height"],
+        Time(sec=f["sec"], nanosec=f["nanosec"]),
+        f["frame_id"],
+        origin_ns,
+    )
+
+
 # --- MarkerArray -> Frame -------------------------------------------------------------------
 
 
@@ -379,6 +419,33 @@ def _state_layout(names) -> _StateLayout:
     _LAYOUTS.insert(0, layout)
     del _LAYOUTS[8:]
     return layout
+
+
+def state_from_serialized(raw: bytes):
+    """A serialized JointState (a ``raw=True`` subscription's message) as an object with what
+    :func:`result_from_state_msg` and :func:`state_extras` read: ``header`` (``stamp`` a
+    builtin_interfaces/Time, ``frame_id``), ``name``, ``position``, ``velocity``, ``effort`` (read from the
+    bytes, :mod:`.cdr`; bytes that are not little-endian CDR: the message rclpy deserializes). Raises
+    ValueError for bytes that are not a JointState."""
+    from types import SimpleNamespace
+
+    from . import cdr
+
+    f = cdr.state_fields(raw)  # SerializedError is a ValueError
+    if f is None:
+        from rclpy.serialization import deserialize_message
+
+        try:
+            return deserialize_message(raw, JointState)
+        except Exception as exc:  # whatever rclpy raises for bytes it cannot read
+            raise ValueError(f"JointState bytes that do not deserialize: {exc}") from None
+    return SimpleNamespace(
+        header=SimpleNamespace(stamp=Time(sec=f["sec"], nanosec=f["nanosec"]), frame_id=f["frame_id"]),
+        name=f["name"],
+        position=f["position"],
+        velocity=f["velocity"],
+        effort=f["effort"],
+    )
 
 
 def result_from_state_msg(msg, chain, profile: str = ""):

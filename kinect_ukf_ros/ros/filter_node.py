@@ -291,6 +291,8 @@ class FilterNode(Node):
         # One input only: a subscription to kinect/bodies would make the driver build its MarkerArray.
         input_format = self.get_parameter("input_format").value
         self._input_topic = graph.input_topic_of(input_format)
+        # The compact cloud is taken serialized and read from its bytes (conversions.frame_from_serialized_points):
+        # rclpy would first build the message, its header and twelve PointField objects for every frame.
         msg_type = PointCloud2 if input_format == "points" else MarkerArray
         self.create_subscription(
             msg_type,
@@ -298,6 +300,7 @@ class FilterNode(Node):
             with_message_info(self._on_bodies),
             SENSOR_QOS,
             qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+            raw=input_format == "points",
         )
         self.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS)
         self._status_timer = self.create_timer(self.get_parameter("status_period_s").value, self._publish_status)
@@ -371,16 +374,18 @@ class FilterNode(Node):
             return True
         return False
 
-    def _on_bodies(self, msg, info) -> None:  # msg: PointCloud2 or MarkerArray; info: message info (sequence)
+    def _on_bodies(self, msg, info) -> None:  # msg: a serialized PointCloud2 or a MarkerArray; info: message info
         self._drop(
             "queue_overflow",
             self._seq.update(drops.sequence_number(info)),
             f"{self._input_topic} messages lost before this node took them: it is not keeping up",
         )
         self._stats["frames_in"] += 1
-        if isinstance(msg, PointCloud2):
+        if isinstance(msg, (bytes, PointCloud2)):
             try:
-                decoded = conv.frame_from_points(msg)
+                decoded = (
+                    conv.frame_from_serialized_points(msg) if isinstance(msg, bytes) else conv.frame_from_points(msg)
+                )
             except conv.CloudLayoutError as exc:
                 self._drop("bad_cloud", what=str(exc))
                 return

@@ -213,11 +213,14 @@ class MergerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, graph.DIAGNOSTICS_TOPIC, 10)
         self.rep155 = Rep155Output(self, FRAME_QOS) if rep155 else None
         for c in CHAIN_NAMES:
+            # Taken serialized and read from the bytes (conv.state_from_serialized): the names repeat in every
+            # message and are parsed once, where rclpy would build a hundred strings and the message each time.
             self.create_subscription(
                 JointState,
                 graph.CHAIN_STATE_TOPIC.format(chain=c),
                 with_message_info(lambda msg, info, c=c: self._on_state(c, msg, info)),
                 FRAME_QOS,
+                raw=True,
             )
             self.create_subscription(
                 DiagnosticStatus,
@@ -318,7 +321,7 @@ class MergerNode(Node):
         if line:
             self.get_logger().warning(line)
 
-    def _on_state(self, chain: str, msg: JointState, info=None) -> None:
+    def _on_state(self, chain: str, msg, info=None) -> None:  # msg: a serialized JointState (or one)
         now = time.monotonic()
         inp = self.inputs[chain]
         lost = inp.seq.update(drops.sequence_number(info))
@@ -328,6 +331,8 @@ class MergerNode(Node):
             f"kinect_ukf/{chain}/state messages lost before this node took them: it is not keeping up",
         )
         try:
+            if isinstance(msg, bytes):
+                msg = conv.state_from_serialized(msg)
             result = conv.result_from_state_msg(msg, inp.chain, inp.status.get("profile", ""))
         except (KeyError, IndexError, ValueError, TypeError):
             self.get_logger().warning(
