@@ -455,3 +455,77 @@ def test_a_serialized_joint_state_reads_as_the_deserialized_message_does():
             np.testing.assert_array_equal(got[f], np.asarray(getattr(ref, f)))
         assert cdr.state_fields(raw)["name"] is got["name"]  # the same names again: recognised, not parsed
     assert cdr.state_fields(b"\x00\x00\x00\x00" + raw[4:]) is None  # big-endian CDR: left to rclpy
+
+
+def test_joint_states_serialized_here_read_as_the_message_rclpy_serializes():
+    """cdr.joint_state_bytes (what the filters and the merger publish) deserializes, in rclpy, to the
+    JointState that serialize_message would have sent: names, position, velocity, an empty effort and the
+    header, for frame_ids and names of every length modulo the CDR alignment."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from kinect_ukf_ros.ros import cdr
+
+    rng = np.random.default_rng(12)
+    for k in range(40):
+        names = ["n" * int(rng.integers(1, 7)) + str(i) for i in range(int(rng.integers(0, 9)))]
+        pos, vel = rng.normal(size=len(names)), rng.normal(size=len(names) if k % 3 else 0)
+        raw = cdr.joint_state_bytes(k, 999_999_999 - k, "f" * (k % 9), cdr.names_run(names), pos, vel)
+        msg = deserialize_message(raw, JointState)
+        assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (
+            k,
+            999_999_999 - k,
+            "f" * (k % 9),
+        )
+        assert list(msg.name) == names and len(msg.effort) == 0
+        np.testing.assert_array_equal(np.asarray(msg.position), pos)
+        np.testing.assert_array_equal(np.asarray(msg.velocity), vel)
+        assert cdr.state_fields(raw)["name"] == names  # and the merger's reader reads it back
+
+
+def test_a_serialized_chain_state_is_the_state_message():
+    """serialized_state_from_result (what a filter publishes) is state_msg_from_result on the wire."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from kinect_ukf_ros.core.chain_filter import StepResult
+    from kinect_ukf_ros.core.chains import get_chain
+    from kinect_ukf_ros.core.counters import COUNTER_NAMES
+    from kinect_ukf_ros.ros import conversions as conv
+
+    rng = np.random.default_rng(13)
+    for k, name in enumerate(("lower", "upper") * 4):
+        chain = get_chain(name)
+        n = len(chain.dof_names)
+        r = StepResult(
+            chain=name,
+            time_s=1.5,
+            positions_m=rng.normal(size=(chain.n_obs, 3)),
+            angles_rad=np.where(rng.random(n) < 0.1, np.nan, rng.normal(size=n)),
+            velocities_rad_s=rng.normal(size=n),
+            lengths_m=rng.uniform(0.1, 0.5, len(chain.link_names)),
+            root_velocity_m_s=rng.normal(size=3),
+            nis=12.25,
+            n_observed=7,
+            predict_only=bool(k % 2),
+            angle_sd_rad=rng.normal(size=n) if k % 3 else None,
+            velocity_sd_rad_s=rng.normal(size=n) if k % 3 else None,
+            **{c: int(rng.integers(0, 99)) for c in COUNTER_NAMES},
+        )
+        args = (r, chain, conv.time_msg_from_ns(1_500_000_000 + k), "cam" + "x" * k)
+        extra = {
+            "axes": ("kinect_v2", "azure_k4abt")[k % 2],
+            "person_id": (None, 2**40 + k)[k % 2],
+            "time_jumps_back": k,
+        }
+        a = conv.state_msg_from_result(*args, **extra)
+        b = deserialize_message(conv.serialized_state_from_result(*args, **extra), JointState)
+        assert (a.header.stamp.sec, a.header.stamp.nanosec, a.header.frame_id) == (
+            b.header.stamp.sec,
+            b.header.stamp.nanosec,
+            b.header.frame_id,
+        )
+        assert list(a.name) == list(b.name) and len(b.effort) == 0
+        assert np.asarray(a.position).tobytes() == np.asarray(b.position).tobytes()
+        assert np.asarray(a.velocity).tobytes() == np.asarray(b.velocity).tobytes()
+        assert np.isfinite(np.asarray(b.position)).all()

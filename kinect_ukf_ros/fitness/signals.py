@@ -150,9 +150,12 @@ def samples_from_table(columns: Sequence[str], table: np.ndarray) -> Iterator[Sa
 
 def sample_from_merged(step) -> Sample:
     """The sample of a live ``core.merge.MergedStep`` (via its ``row()``)."""
-    from ..core.merge import output_columns
+    reader = _READERS.get("merged")
+    if reader is None:
+        from ..core.merge import output_columns
 
-    return _merged_reader(tuple(output_columns())).sample(step.row())
+        reader = _READERS["merged"] = _merged_reader(tuple(output_columns()))
+    return reader.sample(step.row())
 
 
 _READERS: dict = {}

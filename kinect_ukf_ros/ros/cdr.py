@@ -178,3 +178,45 @@ def state_fields(raw: bytes) -> dict | None:
         "velocity": arrays[1],
         "effort": arrays[2],
     }
+
+
+# --- writing --------------------------------------------------------------------------------
+
+
+def _pad(out: bytearray, n: int) -> None:
+    out += b"\0" * (-(len(out) - 4) % n)
+
+
+def names_run(names) -> bytes:
+    """The serialized ``name`` field of a JointState (count, then each string), padded to 4 bytes: built once
+    per list of names and handed to :func:`joint_state_bytes` for every message with them."""
+    out = bytearray(4)  # counted as if after the encapsulation header: the run starts aligned
+    out += _U32.pack(len(names))
+    for name in names:
+        b = name.encode("utf-8") + b"\0"
+        _pad(out, 4)
+        out += _U32.pack(len(b)) + b
+    _pad(out, 4)
+    return bytes(out[4:])
+
+
+def joint_state_bytes(sec: int, nanosec: int, frame_id: str, names: bytes, position, velocity) -> bytes:
+    """A sensor_msgs/JointState serialized as rclpy would (little-endian CDR; padding written as zeros):
+    header stamp ``sec``/``nanosec`` and ``frame_id``, the names of :func:`names_run`, ``position`` and
+    ``velocity`` (float64 arrays), an empty effort. For a publisher's ``publish(bytes)``."""
+    fid = frame_id.encode("utf-8") + b"\0"
+    out = bytearray(CDR_LE + b"\0\0")
+    out += _STAMP.pack(sec, nanosec, len(fid))
+    out += fid
+    _pad(out, 4)
+    out += names
+    for values in (position, velocity):
+        a = np.ascontiguousarray(values, dtype="<f8")
+        _pad(out, 4)
+        out += _U32.pack(a.size)
+        if a.size:
+            _pad(out, 8)
+            out += a.tobytes()
+    _pad(out, 4)
+    out += _U32.pack(0)  # effort
+    return bytes(out)

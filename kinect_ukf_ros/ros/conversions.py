@@ -42,6 +42,7 @@ inverse.
 from __future__ import annotations
 
 import array
+from types import SimpleNamespace
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -69,6 +70,7 @@ from ..io.markers import (  # noqa: F401  (re-exported: the convention's names, 
     ns_from_time_msg,
     state_from_alpha,
 )
+from . import cdr
 
 #: Default ``header.frame_id`` of skeleton markers (the Azure Kinect ROS driver's frame).
 DEFAULT_FRAME_ID = "depth_camera_link"
@@ -209,8 +211,6 @@ def frame_from_serialized_points(raw: bytes, origin_ns: int = 0) -> DecodedFrame
     """:func:`frame_from_points` of a serialized PointCloud2 (a ``raw=True`` subscription's message), read
     straight from the bytes (:mod:`.cdr`); bytes that are not little-endian CDR are deserialized by rclpy
     first. Raises CloudLayoutError for a cloud that is not a skeleton frame or bytes that end early."""
-    from . import cdr
-
     try:
         f = cdr.cloud_fields(raw)
     except cdr.SerializedError as exc:
@@ -327,6 +327,38 @@ def state_msg_from_result(
     time_jumps_back: int = 0,
 ):
     """sensor_msgs/JointState of one StepResult (layout above); positions turned into ``axes``."""
+    position, velocity = _state_values(result, chain, axes, person_id, time_jumps_back)
+    msg = JointState()
+    msg.header = Header(stamp=stamp, frame_id=frame_id)
+    msg.name = state_names(chain)
+    msg.position = array.array("d", position.tobytes())
+    msg.velocity = array.array("d", velocity.tobytes())
+    return msg
+
+
+def serialized_state_from_result(
+    result,
+    chain,
+    stamp: Time,
+    frame_id: str = DEFAULT_FRAME_ID,
+    axes: str = "kinect_v2",
+    person_id: int | None = None,
+    time_jumps_back: int = 0,
+) -> bytes:
+    """:func:`state_msg_from_result` serialized (what the filter publishes: rclpy then converts no Python
+    message, and the hundred names are serialized once per chain, :func:`cdr.names_run`)."""
+    position, velocity = _state_values(result, chain, axes, person_id, time_jumps_back)
+    names = _STATE_NAME_RUNS.get(chain.name)
+    if names is None:
+        names = _STATE_NAME_RUNS[chain.name] = cdr.names_run(state_names(chain))
+    return cdr.joint_state_bytes(int(stamp.sec), int(stamp.nanosec), frame_id, names, position, velocity)
+
+
+_STATE_NAME_RUNS: dict[str, bytes] = {}  # chain name -> its state names, serialized
+
+
+def _state_values(result, chain, axes: str, person_id, time_jumps_back: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(position, velocity)`` of a chain state message (layout above), non-finite values as 0."""
     n_dof, n_link, n_joint = len(chain.dof_names), len(chain.link_names), len(chain.joint_names)
     at = n_dof + n_link + 3 * n_joint + 3  # where the frame's values begin
     sd_at = at + len(FRAME_VALUES) + len(COUNTER_NAMES)
@@ -349,12 +381,7 @@ def state_msg_from_result(
     position[sd_at + n_dof :] = (CONVENTIONS.index(axes), *_person_halves(person_id), time_jumps_back)
     velocity[:n_dof] = result.velocities_rad_s
     out[~np.isfinite(out)] = 0.0  # never publish NaN
-    msg = JointState()
-    msg.header = Header(stamp=stamp, frame_id=frame_id)
-    msg.name = state_names(chain)
-    msg.position = array.array("d", position.tobytes())
-    msg.velocity = array.array("d", velocity.tobytes())
-    return msg
+    return position, velocity
 
 
 def state_extras(msg) -> tuple[str, int | None, int]:
@@ -427,10 +454,6 @@ def state_from_serialized(raw: bytes):
     builtin_interfaces/Time, ``frame_id``), ``name``, ``position``, ``velocity``, ``effort`` (read from the
     bytes, :mod:`.cdr`; bytes that are not little-endian CDR: the message rclpy deserializes). Raises
     ValueError for bytes that are not a JointState."""
-    from types import SimpleNamespace
-
-    from . import cdr
-
     f = cdr.state_fields(raw)  # SerializedError is a ValueError
     if f is None:
         from rclpy.serialization import deserialize_message
@@ -448,19 +471,23 @@ def state_from_serialized(raw: bytes):
     )
 
 
+_StepResult = None  # core.chain_filter.StepResult
+
+
 def result_from_state_msg(msg, chain, profile: str = ""):
     """StepResult (core.chain_filter) back from a chain state JointState, in Kinect v2 camera space
     whatever ``axes`` the message is in; ``time_s`` is the header stamp in seconds. Raises KeyError if
     an entry is missing."""
-    from ..core.chain_filter import StepResult
-
+    global _StepResult
+    if _StepResult is None:  # imported on first use: the driver imports this module too
+        from ..core.chain_filter import StepResult as _StepResult
     layout = _state_layout(msg.name)
     index = layout.index
     pos = np.asarray(msg.position, dtype=float)
     vel = np.asarray(msg.velocity, dtype=float)
     axes = layout.extras(pos)[0]
     joints, dofs, links, root_vel, sds, counters = layout.of_chain(chain)
-    return StepResult(
+    return _StepResult(
         chain=chain.name,
         time_s=ns_from_time_msg(msg.header.stamp) * 1e-9,
         positions_m=input_axes_from_kinect(pos[joints].reshape(-1, 3), axes),

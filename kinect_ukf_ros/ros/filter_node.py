@@ -481,7 +481,7 @@ class FilterNode(Node):
             if stamp is None:  # not expected: the filter echoes the pushed times
                 stamp = conv.time_msg_from_ns(self._origin_ns + round(result.time_s * 1e9))
             self.pub_state.publish(
-                conv.state_msg_from_result(
+                conv.serialized_state_from_result(
                     result,
                     self.chain,
                     stamp,

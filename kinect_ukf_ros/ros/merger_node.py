@@ -43,7 +43,6 @@ their other chain. The driver's status (kinect/driver_status) is carried as ``<m
 
 from __future__ import annotations
 
-import array
 import json
 import sys
 import time
@@ -64,8 +63,8 @@ from ..core.merge import merge_step
 from ..core.skeleton import JOINT_INDEX
 from ..fitness import EXERCISES as FITNESS_EXERCISES
 from ..fitness import make_scorer, sample_from_merged
+from . import cdr, drops, graph
 from . import conversions as conv
-from . import drops, graph
 from . import param_checks as pc
 from .node_util import (
     FRAME_QOS,
@@ -200,6 +199,7 @@ class MergerNode(Node):
             "skeleton_published": 0,
         }
         self.last_out_ns = -1
+        self._name_runs: dict[tuple, bytes] = {}  # DOF names -> their serialized joint_states name field
         self.time_jumps_back = 0
         self.timeline_jumps = 0  # the highest time_jumps_back a chain's state message carried
         self.person_id: int | None = None  # tracking id of the person in the last frame sent out
@@ -451,13 +451,13 @@ class MergerNode(Node):
         header = Header(stamp=stamp, frame_id="")
         # joint_states first: it is what the coaching stack waits for; the skeleton markers
         # (the costliest message to build) last.
+        names = self._name_runs.get(merged.dof_names)
+        if names is None:  # serialized once per set of DOFs (both chains, or one)
+            names = self._name_runs[merged.dof_names] = cdr.names_run(merged.dof_names)
         self.pub_joint_states.publish(
-            JointState(
-                header=header,
-                name=list(merged.dof_names),
-                position=array.array("d", np.asarray(merged.angles_rad, dtype=float).tobytes()),
-                velocity=array.array("d", np.asarray(merged.velocities_rad_s, dtype=float).tobytes()),
-            )
+            cdr.joint_state_bytes(
+                stamp.sec, stamp.nanosec, "", names, merged.angles_rad, merged.velocities_rad_s
+            )  # JointState(header=header, name=dof_names, position=angles, velocity=their rates), serialized
         )
         # The other per-frame outputs (volatile: nobody would get a frame sent before subscribing) are built
         # only for someone.
