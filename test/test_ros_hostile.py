@@ -426,3 +426,55 @@ def test_hostile_bodies_keep_the_nodes_up_with_no_nan_out_and_every_drop_counted
     check_the_same_person_followed(h, outputs[graph.CHAIN_STATE_TOPIC.format(chain="lower")])
     check_merger_diagnostics(diagnostics, final)
     check_one_log_line_per_reason(ros_procs.procs)
+
+
+def test_frames_lost_after_the_last_one_taken_are_counted_once_the_driver_reports_its_count(ros_procs, ros_probe):
+    """The last frames of a replay lost in transport leave no gap in the sequence numbers of the frames taken:
+    a filter counts them (queue_overflow, queue_overflow_at_end) from the driver's final count on
+    kinect/driver_status, so published = taken + lost holds at the end. The test is the driver here: it
+    sends 40 clouds, then says it published 60."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from sensor_msgs.msg import PointCloud2
+
+    from kinect_ukf_ros.io import read_recording
+    from kinect_ukf_ros.ros import conversions as conv
+    from kinect_ukf_ros.ros import graph
+    from kinect_ukf_ros.ros.node_util import FRAME_QOS, LATCHED_QOS
+
+    (spec,) = [
+        s
+        for s in graph_for_test(exercise="US", replay_file=SHIPPED, input_format="points")
+        if s.name == graph.LOWER_FILTER_NAME
+    ]
+    status = ros_probe.subscribe(DiagnosticStatus, graph.CHAIN_STATUS_TOPIC.format(chain="lower"), LATCHED_QOS)
+    pub = ros_probe.node.create_publisher(PointCloud2, graph.BODY_POINTS_TOPIC, FRAME_QOS)
+    driver_status = ros_probe.node.create_publisher(DiagnosticStatus, graph.DRIVER_STATUS_TOPIC, LATCHED_QOS)
+    ros_procs.start_graph([spec])
+    assert ros_probe.spin_until(
+        lambda: pub.get_subscription_count() >= 1 and driver_status.get_subscription_count() >= 1 and status,
+        timeout_s=30,
+    ), "the filter did not come up"
+
+    def say(finished: bool, published: int) -> None:
+        values = {"frames_published": published, "points_published": published, "finished": str(finished).lower()}
+        driver_status.publish(
+            DiagnosticStatus(name="kinect_driver", values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        )
+
+    def latest():
+        return status_values(status)
+
+    say(False, 0)
+    frames = [f for f in read_recording(SHIPPED).frames if f.bodies]
+    base_ns = time.time_ns() - 60 * 10**9
+    for k in range(40):
+        pub.publish(conv.points_msg_from_frame(frames[k], conv.time_msg_from_ns(base_ns + round(k * 1e9 / 30))))
+        ros_probe.spin_until(lambda: False, 0.01)
+    assert ros_probe.spin_until(lambda: int(latest()["frames_in"]) == 40, timeout_s=15), latest()
+    assert latest()["frames_dropped_queue_overflow"] == "0"  # nothing lost that the node knows of
+    say(True, 60)  # 20 more went out and never came
+    assert ros_probe.spin_until(lambda: latest()["queue_overflow_at_end"] == "20", timeout_s=15), latest()
+    v = latest()
+    assert (v["frames_in"], v["frames_dropped_queue_overflow"]) == ("40", "20")
+    say(True, 40)  # a count the node has all of: nothing lost
+    assert ros_probe.spin_until(lambda: latest()["frames_dropped_queue_overflow"] == "0", timeout_s=15), latest()

@@ -35,7 +35,9 @@ further than ``time_jump_s`` from a stream that went on without it; stamps.Stamp
 ``future_stamp`` (more than ``max_future_stamp_s`` ahead of this node's clock), ``no_stamp``
 (an empty MarkerArray), ``bad_cloud`` (a PointCloud2 without the skeleton layout's fields or with
 fewer bytes than its size), ``queue_overflow`` (lost before this node took them: gaps in the DDS
-sequence numbers); single markers (points) ``markers_dropped_<reason>``: ``unknown_marker``,
+sequence numbers, and once this package's driver reports a replay finished, those it published after the last
+one taken: its final count in kinect/driver_status, also shown alone as ``queue_overflow_at_end``); single markers
+(points) ``markers_dropped_<reason>``: ``unknown_marker``,
 ``nan_pose``. Time jumping back by more than ``time_jump_s`` restarts calibration
 (``time_jumps_back``). Every frame taken in is accounted for:
 ``frames_in = results_out + frames_dropped_{stale,duplicate,future,outlier,no}_stamp +
@@ -302,6 +304,10 @@ class FilterNode(Node):
             qos_overriding_options=QoSOverridingOptions.with_default_policies(),
             raw=input_format == "points",
         )
+        # This package's driver says, once a replay is over, how many frames it published on each topic: frames
+        # lost after the last one taken (which no later sequence number reveals) are then counted too.
+        self._driver_final_seq: int | None = None
+        self.create_subscription(DiagnosticStatus, graph.DRIVER_STATUS_TOPIC, self._on_driver_status, LATCHED_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset, qos_profile=SERVICE_QOS)
         self._status_timer = self.create_timer(self.get_parameter("status_period_s").value, self._publish_status)
 
@@ -424,6 +430,25 @@ class FilterNode(Node):
                     self._time_jump(action, stamp_ns)
                 self._filter_frame(item)
 
+    def _on_driver_status(self, msg: DiagnosticStatus) -> None:
+        """kinect/driver_status: once it says ``finished``, the count it published on this node's input topic
+        is the last sequence number there was to take (one per message of the driver's writer)."""
+        values = {kv.key: kv.value for kv in msg.values}
+        key = "points_published" if self.get_parameter("input_format").value == "points" else "markers_published"
+        final = values.get(key, "")
+        self._driver_final_seq = int(final) if values.get("finished") == "true" and final.isdigit() else None
+
+    def _lost_at_end(self) -> int:
+        """Input messages the driver published after the last one this node took and that never came: its final
+        count (kinect/driver_status, once finished) minus the last sequence number taken; 0 before that, without
+        that driver, or before this node took anything (a node that joined late does not count what it never
+        could have taken). Recomputed at each status, so a frame still on its way when the driver finished is
+        counted once, where it ends."""
+        final, last = self._driver_final_seq, self._seq.last
+        if final is None or last is None:
+            return 0
+        return max(0, final - last)
+
     def _time_jump(self, action: str, stamp_ns: int) -> None:
         """Time jumped by more than time_jump_s (StampScreen): back, the chain calibrates again on the new
         time; forward, the filter predicts over the gap (and re-initialises past reinit_after_s)."""
@@ -542,6 +567,8 @@ class FilterNode(Node):
             **{k: str(v) for k, v in self._stats.items() if k != "frames_pending"},
             "frames_pending": str(self._frames_pending()),
             **{f"frames_dropped_{k}": str(self._drops.counts.get(k, 0)) for k in FRAME_DROP_REASONS},
+            "frames_dropped_queue_overflow": str(self._drops.counts.get("queue_overflow", 0) + self._lost_at_end()),
+            "queue_overflow_at_end": str(self._lost_at_end()),
             **{f"markers_dropped_{k}": str(self._drops.counts.get(k, 0)) for k in MARKER_DROP_REASONS},
             "time_jumps_back": str(self._time_jumps["back"]),
             "time_jumps_forward": str(self._time_jumps["forward"]),
