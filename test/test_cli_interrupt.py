@@ -46,15 +46,30 @@ def default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def group_running(pgid: int) -> list[int]:
+    """The processes of group ``pgid`` that have not exited (a zombie has: it only waits to be reaped,
+    which for an orphan is up to init, and some inits take seconds)."""
+    running = []
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry.name}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()  # after "pid (comm)": state ppid pgrp ...
+        except OSError:
+            continue  # gone meanwhile
+        if int(fields[2]) == pgid and fields[0] not in ("Z", "X"):
+            running.append(int(entry.name))
+    return running
+
+
 def group_gone(pgid: int, timeout_s: float = 20.0) -> bool:
     """Whether every process of the group has exited (within ``timeout_s``)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
+        if not group_running(pgid):
             return True
-        time.sleep(0.1)
+        time.sleep(0.05)
     return False
 
 
@@ -68,11 +83,10 @@ def interrupt(args: list, delay_s: float, cwd: Path) -> subprocess.CompletedProc
         start_new_session=True,
         preexec_fn=default_sigint,
     )
-    time.sleep(delay_s)
     try:
+        proc.wait(timeout=delay_s)  # it finished first: no Ctrl-C
+    except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGINT)
-    except ProcessLookupError:
-        pass  # it had already finished
     try:
         out, err = proc.communicate(timeout=120)
     finally:
