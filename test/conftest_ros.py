@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -15,6 +16,14 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import ros_helpers  # noqa: E402
+
+# Fast DDS participants of this run (the probe here, every node process: they inherit the environment)
+# announce themselves every 0.3 s, not 3 s: a node that starts after the probe is then found within a
+# second instead of up to 3 s later, which every graph start-up waited (fastdds_test_discovery.xml).
+# Set before any rclpy context exists (Fast DDS reads the file once per process); a profile file of
+# the caller's own is kept.
+_DISCOVERY_PROFILE = str(Path(__file__).resolve().parent / "fastdds_test_discovery.xml")
+os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", _DISCOVERY_PROFILE)
 
 
 def _rclpy_available() -> bool:
