@@ -122,17 +122,24 @@ def test_best_effort_publisher_stamps_that_jump_and_who_is_followed(ros_procs, r
     def stamp(k):
         return base + round(k * 1e9 / 30)
 
-    for k in range(90):
+    # 60 frames (the chain calibrates in 30), one wild stamp, 45 more, then 75 after time jumps back: each
+    # phase the calibration and as many frames again as the 80 % counts below need (was 90 + 60 + 90).
+    for k in range(60):
         send(k, stamp(k), BIG_ID)
-    wild = stamp(89) + 9 * 10**9  # one frame stamped 9 s ahead
-    send(90, wild, BIG_ID)
-    for k in range(90, 150):
+    wild = stamp(59) + 9 * 10**9  # one frame stamped 9 s ahead
+    send(60, wild, BIG_ID)
+    for k in range(60, 105):
         send(k, stamp(k), BIG_ID)
-    # Time goes back 5 s (a looped bag), and someone else is in view from then on.
-    for k in range(150, 240):
-        send(k, stamp(k - 150), 4242)
+
+    # Time goes back 8.5 s (a looped bag), and someone else is in view from then on. The stamps after the jump
+    # are none of those before it, so an output with one of them is an output after the jump.
+    def stamp_after_jump(k):
+        return stamp(k - 105) - 5 * 10**9
+
+    for k in range(105, 180):
+        send(k, stamp_after_jump(k), 4242)
     got = lambda: {conv.ns_from_time_msg(m.header.stamp) for m in out}  # noqa: E731
-    assert ros_probe.spin_until(lambda: stamp(239 - 150) in got(), timeout_s=15), (
+    assert ros_probe.spin_until(lambda: stamp_after_jump(179) in got(), timeout_s=15), (
         f"no output for the last frame after the jump back ({len(out)} frames out)"
     )
     ros_probe.spin_until(lambda: False, 1.5)
@@ -140,10 +147,10 @@ def test_best_effort_publisher_stamps_that_jump_and_who_is_followed(ros_procs, r
     assert wild not in stamps_out
     # After the wild stamp the frames go on (best effort on a loaded machine may lose a few samples; before,
     # every frame after it was dropped as stale).
-    after_wild = [stamp(k) for k in range(90, 150)]
+    after_wild = [stamp(k) for k in range(60, 105)]
     assert sum(s in stamps_out for s in after_wild) >= 0.8 * len(after_wild)
     # After the jump back: output again once the chain calibrated on the new time (30 frames).
-    after_jump = [stamp(k) for k in range(30, 90)]
+    after_jump = [stamp_after_jump(k) for k in range(135, 180)]
     assert sum(s in stamps_out for s in after_jump) >= 0.8 * len(after_jump)
     for c in ("lower", "upper"):
         v = _kv(status[c][-1])
@@ -152,7 +159,7 @@ def test_best_effort_publisher_stamps_that_jump_and_who_is_followed(ros_procs, r
     # Who: the 64-bit id exactly, then the change to the other person, latched with the first stamp of each.
     people = [json.loads(m.data) for m in person]
     assert [p["tracking_id"] for p in people] == [BIG_ID, 4242], people
-    assert people[1]["since_stamp_ns"] in stamps_out and people[1]["since_stamp_ns"] < stamp(90)
+    assert people[1]["since_stamp_ns"] in stamps_out and people[1]["since_stamp_ns"] < stamp(0)
     # The filter's own /diagnostics: input rate and latency checks under '<node>: input'.
     names = {st.name for a in diag for st in a.status}
     assert {f"{graph.LOWER_FILTER_NAME}: input", f"{graph.LOWER_FILTER_NAME}: filter"} <= names
@@ -294,10 +301,17 @@ def test_every_reset_call_is_answered_and_output_returns_after_a_burst(ros_procs
     frames = _frames()
     base = time.time_ns() - 600 * 10**9
     k = [0]
+    # Each recorded frame's MarkerArray built once and re-stamped for every message that sends it (building
+    # one costs ~2 ms, more than sending it: 2000 of them at once took seconds).
+    templates = [conv.markers_from_frame(f, conv.time_msg_from_ns(base)) for f in frames]
 
     def msg():
         k[0] += 1
-        return conv.markers_from_frame(frames[k[0] % len(frames)], conv.time_msg_from_ns(base + round(k[0] * 1e9 / 30)))
+        m = templates[k[0] % len(frames)]
+        stamp = conv.time_msg_from_ns(base + round(k[0] * 1e9 / 30))
+        for marker in m.markers:
+            marker.header.stamp = stamp
+        return m
 
     # 100 callers at once on each node's ~/reset, each its own client (as 100 `ros2 service call`s).
     for node in (graph.LOWER_FILTER_NAME, graph.MERGER_NAME):
@@ -310,19 +324,22 @@ def test_every_reset_call_is_answered_and_output_returns_after_a_burst(ros_procs
         for c in clients:
             ros_probe.node.destroy_client(c)
     # A burst of 2000 messages at once, then the sensor's own pace again: the output comes back.
-    for _ in range(60):
+    for _ in range(60):  # at most 60 frames at the sensor's pace: until the output flows
         pub.publish(msg())
         ros_probe.spin_until(lambda: False, 1 / 30)
+        if len(out) >= 20:
+            break
     assert ros_probe.spin_until(lambda: len(out) >= 20, timeout_s=10)
     for _ in range(2000):
         pub.publish(msg())
     burst_end_ns, t_end = base + round(k[0] * 1e9 / 30), time.monotonic()
     back = None
-    for _ in range(150):
+    for _ in range(150):  # at most 150 frames (5 s) at the sensor's pace: until the output is back
         pub.publish(msg())
         ros_probe.spin_until(lambda: False, 1 / 30)
-        if back is None and out and conv.ns_from_time_msg(out[-1].header.stamp) > burst_end_ns:
+        if out and conv.ns_from_time_msg(out[-1].header.stamp) > burst_end_ns:
             back = time.monotonic() - t_end
+            break
     assert back is not None, "no output for the frames after the burst"
     print(f"output of post-burst frames {back:.2f} s after the 2000-message burst was sent")
     alive = {n: p.poll() for n, p, _ in ros_procs.procs}
