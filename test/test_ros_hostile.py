@@ -232,11 +232,23 @@ class Hostile:
             self.send(self.msg())
 
     def burst(self):
-        """1000 messages at once, then 20 paced ones."""
-        burst = [self.msg() for _ in range(1000)]
-        for m in burst:
-            self.pub.publish(m)
-        self.published += len(burst)
+        """1000 messages at once, then 20 paced ones. Each recorded frame's message is built once and
+        re-stamped for each later message of the burst (building one costs ~2 ms, as much as sending it)."""
+        from kinect_ukf_ros.ros import conversions as conv
+
+        built = {}
+        for _ in range(1000):
+            i = self.k % len(self.frames)
+            if i not in built:
+                built[i] = self.msg()
+            else:
+                self.last_ns = self.base_ns + round(self.k * 1e9 / 30)
+                self.k += 1
+                stamp = conv.time_msg_from_ns(self.last_ns)
+                for m in built[i].markers:
+                    m.header.stamp = stamp
+            self.pub.publish(built[i])
+        self.published += 1000
         for _ in range(20):
             self.send(self.msg(), pause=0.03)
 
@@ -406,7 +418,23 @@ def test_hostile_bodies_keep_the_nodes_up_with_no_nan_out_and_every_drop_counted
     assert ros_probe.spin_until(lambda: final("lower") and final("upper"), timeout_s=40), {
         c: status_values(status[c]) for c in status if status[c]
     }
-    ros_probe.spin_until(lambda: False, 2.5)  # the merger's last states and diagnostics
+
+    def merger_caught_up():
+        """The probe has every chain result, and the merger's /diagnostics the filters' final counts."""
+        latest = {}
+        for arr in diagnostics:
+            for st in arr.status:
+                latest[st.name] = dict((kv.key, kv.value) for kv in st.values)
+        chain_diag = {c: next((d for n, d in latest.items() if n.endswith(f"{c} chain")), {}) for c in status}
+        return all(
+            len(outputs[graph.CHAIN_STATE_TOPIC.format(chain=c)]) == int(final(c)["results_out"])
+            and chain_diag[c].get("filter_frames_dropped_queue_overflow") == final(c)["frames_dropped_queue_overflow"]
+            and chain_diag[c].get("filter_frames_dropped_no_stamp") == final(c)["frames_dropped_no_stamp"]
+            for c in status
+        )
+
+    # The merger's last states and diagnostics (the checks below say what is missing if they never come).
+    ros_probe.spin_until(merger_caught_up, timeout_s=10)
 
     alive = {n: p.poll() for n, p, _ in ros_procs.procs}
     assert all(rc is None for rc in alive.values()), f"a node died: {alive}"
