@@ -269,12 +269,13 @@ def test_sim_time_runs_on_clock(ros_procs, ros_probe):
     )
     frames = _frames()
     base = 1000 * 10**9  # a bag's time: far from the wall clock
-    for k in range(200):
+    # 120 frames: 4 s on /clock (the merger's diagnostics every 1 s of it), 90 outputs after calibration.
+    for k in range(120):
         t = base + round(k * 1e9 / 30)
         clock.publish(Clock(clock=conv.time_msg_from_ns(t + 20_000_000)))
         pub.publish(conv.markers_from_frame(frames[k % len(frames)], conv.time_msg_from_ns(t)))
         ros_probe.spin_until(lambda: False, 1 / 30)
-    assert ros_probe.spin_until(lambda: len(out) >= 150 and len(diag) >= 2, timeout_s=10), (len(out), len(diag))
+    assert ros_probe.spin_until(lambda: len(out) >= 80 and len(diag) >= 2, timeout_s=10), (len(out), len(diag))
     # Timers run on /clock (diagnostics came) and latency is measured against it: tens of ms, not 1.8e9 s.
     lower = [_kv(st) for a in diag for st in a.status if st.name.endswith("lower chain") and _kv(st)["latency_ms_mean"]]
     assert lower and float(lower[-1]["latency_ms_mean"]) < 1000, lower[-1]
