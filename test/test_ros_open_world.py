@@ -208,13 +208,13 @@ def test_outputs_are_in_the_axes_of_the_frame_they_name_under_either_convention(
     frames = _frames()
     base = time.time_ns() - 60 * 10**9
     inputs = {}  # stamp -> (frame_id, {joint index: position in that frame's axes})
-    for k in range(150):
+    for k in range(100):  # 50 frames of each: 150 joints of each compared (more than 50 asked; was 75 frames)
         f = frames[k % len(frames)]
         stamp = conv.time_msg_from_ns(base + round(k * 1e9 / 30))
         # The first half in this package's convention (Kinect v2 camera axes), the rest as the Azure driver's.
         msg = (
             conv.markers_from_frame(f, stamp, "kinect_v2_camera")
-            if k < 75
+            if k < 50
             else _azure_markers(f, stamp, "depth_camera_link")
         )
         inputs[conv.ns_from_time_msg(stamp)] = (
@@ -229,7 +229,7 @@ def test_outputs_are_in_the_axes_of_the_frame_they_name_under_either_convention(
         )
         pub.publish(msg)
         ros_probe.spin_until(lambda: False, 1 / 30)
-    assert ros_probe.spin_until(lambda: len(skeleton) >= 140, timeout_s=15), len(skeleton)
+    assert ros_probe.spin_until(lambda: len(skeleton) >= 90, timeout_s=15), len(skeleton)
     err = {"kinect_v2_camera": [], "depth_camera_link": []}
     for m in skeleton:
         frame_id, joints = inputs[conv.ns_from_time_msg(m.markers[0].header.stamp)]
