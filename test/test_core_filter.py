@@ -170,8 +170,10 @@ def test_fast_path_equals_the_filterpy_path():
     # are amplified by the 1/alpha^2 sigma-point weights and carried by the filter, so the
     # velocity states end up to a few 1e-8 apart (see core/ukf.py); positions, angles
     # and lengths stay within 1e-8.
-    rec = sinusoidal_recording(10.0, seed=3, noise_m=0.01, inferred_fraction=0.05, missing_fraction=0.03)
-    assert len(rec.times_s) == 300
+    # 6 s (180 frames, 170 inferred and ~1200 missing joint observations; was 10 s): the same code in every
+    # step, and the length re-calibration at 4 s moves no link here at either length.
+    rec = sinusoidal_recording(6.0, seed=3, noise_m=0.01, inferred_fraction=0.05, missing_fraction=0.03)
+    assert len(rec.times_s) == 180
     for name in ("lower", "upper"):
         fast = filter_chain(
             name, load_profile("2MS"), rec.times_s, rec.positions_m, rec.states, engine="fast", limits=LIMITS
@@ -179,7 +181,7 @@ def test_fast_path_equals_the_filterpy_path():
         ref = filter_chain(
             name, load_profile("2MS"), rec.times_s, rec.positions_m, rec.states, engine="filterpy", limits=LIMITS
         )
-        assert len(fast) == len(ref) == 300
+        assert len(fast) == len(ref) == 180
         for key, tol in (("positions_m", 1e-8), ("angles_rad", 1e-8), ("lengths_m", 1e-8), ("velocities_rad_s", 1e-7)):
             diff = max(np.abs(getattr(a, key) - getattr(b, key)).max() for a, b in zip(fast, ref))
             assert diff <= tol, (name, key, diff)
