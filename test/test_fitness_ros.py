@@ -30,7 +30,7 @@ def test_live_fitness_score_equals_offline_and_restarts_on_reset_and_exercise_ch
     from kinect_ukf_ros.ros.merger_node import FITNESS_TOPIC
     from kinect_ukf_ros.ros.node_util import LATCHED_QOS
 
-    sim = simulate("30SCS", 9.0, 21)
+    sim = simulate("30SCS", 6.0, 21)  # 3 stands (9 s, replayed at rate 1 as well, gave 4)
     path = write_observed_csv(tmp_path / "chair.csv", sim.observed)
     times, pos, states = read_recording(path).main_participant(lost_after_s=0.5)
     res = filter_recording(times, pos, states, load_profile("30SCS"), parallel=False, limits=LIMITS)
@@ -50,11 +50,19 @@ def test_live_fitness_score_equals_offline_and_restarts_on_reset_and_exercise_ch
     driver = next(p for name, p, _ in ros_procs.procs if name == graph.DRIVER_NAME)
     ok = ros_probe.spin_until(lambda: driver.poll() is not None, timeout_s=sim.truth.times_s[-1] + 30.0)
     assert ok, "the replay did not end"
-    ros_probe.spin_until(lambda: False, 1.5)  # the last frames reach the merger and its score goes out
-    got = latest()
-    assert got is not None and got["exercise"] == "30SCS"
     # Live times are capture stamps (s); offline ones the recording's clock: compare from the window start.
     want = expected.to_dict()
+    last_frame_s = res.table[-1, 0] - want["details"]["window_start_s"]
+
+    def scored_the_last_frame():
+        got = latest()
+        start = got and got.get("details", {}).get("window_start_s")
+        return start is not None and abs(got["frame_time_s"] - start - last_frame_s) < 1e-4
+
+    # The last frames reach the merger and its score goes out (the checks below say what differs if not).
+    ros_probe.spin_until(scored_the_last_frame, timeout_s=10.0)
+    got = latest()
+    assert got is not None and got["exercise"] == "30SCS"
     assert got["count"] == want["count"]
     assert [r["time_s"] - got["details"]["window_start_s"] for r in got["repetitions"]] == pytest.approx(
         [r["time_s"] - want["details"]["window_start_s"] for r in want["repetitions"]], abs=1e-4
