@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from conftest_ros import requires_rclpy
 from ros_helpers import SHIPPED, graph_for_test
@@ -13,7 +15,9 @@ LIMITS = load_limits()
 pytestmark = requires_rclpy
 
 
+@functools.cache
 def offline(path, exercise):
+    """The recording at ``path`` and its offline filter result, computed once per run (callers only read them)."""
     from kinect_ukf_ros.core.pipeline import filter_recording
     from kinect_ukf_ros.io import read_recording
 
@@ -22,8 +26,20 @@ def offline(path, exercise):
     return rec, filter_recording(times, pos, states, load_profile(exercise), parallel=False, limits=LIMITS)
 
 
+_SDS: dict[tuple, tuple] = {}  # (id(rec), exercise, dof_names) -> (rec, result): each computed once per run
+
+
 def offline_sds(rec, exercise, dof_names):
-    """Per frame, the angle and angular-velocity SDs of ``dof_names`` from the offline chain filters."""
+    """Per frame, the angle and angular-velocity SDs of ``dof_names`` from the offline chain filters
+    (computed once per recording object, exercise and names: callers only read the arrays)."""
+    key = (id(rec), exercise, tuple(dof_names))
+    hit = _SDS.get(key)
+    if hit is None or hit[0] is not rec:
+        hit = _SDS[key] = (rec, _offline_sds(rec, exercise, dof_names))
+    return hit[1]
+
+
+def _offline_sds(rec, exercise, dof_names):
     from kinect_ukf_ros.core.chain_filter import ChainFilter
     from kinect_ukf_ros.core.chains import get_chain
 
