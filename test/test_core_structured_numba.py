@@ -294,3 +294,18 @@ def test_hinges_idle_is_no_knee_near_its_bound_and_none_held():
     assert nb.hinges_idle(x, idx, np.array([0.0, -0.2]), np.zeros(2, dtype=np.int64))
     assert not nb.hinges_idle(x, idx, np.array([0.0, -0.2]), np.array([0, 2], dtype=np.int64))
     assert nb.hinges_idle(x, np.array([2, 3], dtype=np.int64), np.array([0.0, -1.0]), np.zeros(2, dtype=np.int64))
+
+
+def test_the_screening_index_tables_are_what_the_kernels_take():
+    """The compiled screening passes Layout's and MaskRows' index arrays as they are (C-contiguous
+    int64: the kernels' explicit signatures refuse anything else rather than convert it)."""
+    from kinect_ukf_ros.core.chains import CHAINS
+
+    for chain in CHAINS.values():
+        layout = screening.Layout.of_chain(chain)
+        mask = np.ones(chain.n_obs, bool)
+        mask[2] = False
+        rows = screening.MaskRows.of_mask(layout, mask)
+        for a in (layout.link_parent, layout.link_child, layout.hinges, rows.row, rows.used, rows.swap_a, rows.swap_b):
+            assert a.dtype == np.int64 and a.flags.c_contiguous
+        assert rows.legs.dtype == np.int64

@@ -199,8 +199,8 @@ def leg_side(zj: np.ndarray, rows: MaskRows) -> float:
     if rows.hips is None or not rows.legs.size:
         return 0.0
     if _kernels is not None:
-        ints = (np.ascontiguousarray(a, dtype=np.int64) for a in (rows.swap_a, rows.swap_b, rows.legs))
-        return _kernels.leg_side(np.ascontiguousarray(zj, dtype=float), rows.hips[0], rows.hips[1], *ints)
+        zj = np.ascontiguousarray(zj, dtype=float)  # MaskRows' indices are int64 already
+        return _kernels.leg_side(zj, rows.hips[0], rows.hips[1], rows.swap_a, rows.swap_b, rows.legs)
     lateral = zj[rows.hips[0]] - zj[rows.hips[1]]  # right hip -> left hip
     norm = _norm(lateral)
     if not norm > 0:
@@ -265,8 +265,8 @@ def unswap(
             c(zpj, dtype=float),
             c(info, dtype=float),
             c(d2, dtype=float),
-            c(ra, dtype=np.int64),
-            c(rb, dtype=np.int64),
+            ra,
+            rb,
             SWAP_MIN_OFFSET_M,
         )
     else:
@@ -335,10 +335,11 @@ def length_outliers(
     dirs = np.full((len(used), 3), np.nan)
     result = (out, dirs) if with_directions else out
     if _kernels is not None:  # the same bits
-        ints = (np.ascontiguousarray(a, dtype=np.int64) for a in (row, pa, ch))
-        err, both, any_broken = _kernels.link_errors(
+        err, both, any_broken = _kernels.link_errors(  # Layout's and MaskRows' indices are int64 already
             np.ascontiguousarray(zj, dtype=float),
-            *ints,
+            row,
+            pa,
+            ch,
             np.ascontiguousarray(mask, dtype=bool),
             np.ascontiguousarray(lengths_m, dtype=float),
             float(tol_m),
@@ -445,8 +446,8 @@ def hinge_jumps(
             c(zj, dtype=float),
             c(zpj, dtype=float),
             c(mask, dtype=bool),
-            c(rows.row, dtype=np.int64),
-            c(layout.hinges, dtype=np.int64),
+            rows.row,
+            layout.hinges,
             HINGE_JUMP_RAD * max(frames, 1),
         )
     out = np.zeros(len(zj), bool)
@@ -661,14 +662,13 @@ def _screen_tail_compiled(zj, zpj, d2, mask, rows, layout, memory, chi2, max_fra
     below, where a joint is refused, in numpy between them)."""
     c = np.ascontiguousarray
     zj, zpj, d2, mask = c(zj, dtype=float), c(zpj, dtype=float), c(d2, dtype=float), c(mask, dtype=bool)
-    row = c(rows.row, dtype=np.int64)
-    hinges = c(layout.hinges, dtype=np.int64)
+    row, hinges = rows.row, layout.hinges  # int64 already
     level_all, run_all = c(memory.level, dtype=float), c(memory.run, dtype=np.int64)
     gated = _kernels.gate(d2, level_all[mask], chi2, zj, zpj, mask, row, hinges, HINGE_JUMP_RAD * max(frames, 1))
     if gated.any():
         gated = c(limb_below(gated, zj - zpj, mask, rows, layout), dtype=bool)
     keep, run, level, n_gated, gated_mask = _kernels.gate_memory(
-        gated, d2, run_all, level_all, c(rows.used, dtype=np.int64), c(off, dtype=bool),
+        gated, d2, run_all, level_all, rows.used, c(off, dtype=bool),
         int(max_frames), int(frames), level_gain(frames),
     )  # fmt: skip
     return Screening(

@@ -234,7 +234,7 @@ class StructuredUKF:
             x1, P1, nis, SI_y, y, ok, holds = self._nb.update_check(
                 x_prior,
                 P_prior,
-                _c(self._Lx),
+                self._Lx,  # from draw or redraw: C-contiguous float
                 _c(h),
                 _c(zp),
                 _c(S),
