@@ -309,3 +309,27 @@ def test_the_screening_index_tables_are_what_the_kernels_take():
         for a in (layout.link_parent, layout.link_child, layout.hinges, rows.row, rows.used, rows.swap_a, rows.swap_b):
             assert a.dtype == np.int64 and a.flags.c_contiguous
         assert rows.legs.dtype == np.int64
+
+
+def test_a_prediction_that_is_not_positive_definite_is_repaired_as_the_numpy_path_does():
+    """predict_draw declines a P that is not positive definite; the numpy path repairs and counts it."""
+    rng = np.random.default_rng(11)
+    n, obs = 8, np.array([0, 1, 2, 4, 5])
+    pos, vel = np.array([0, 1, 2], dtype=np.int64), np.array([3, 6, 7], dtype=np.int64)
+
+    def fx(s):
+        out = s.copy()
+        out[..., pos] += 0.04 * s[..., vel]
+        return out
+
+    fx.advance = (pos, vel, 0.04)
+    Q = np.zeros((n, n))
+    Q[5, 5] = -10.0  # P + Q indefinite
+    x, P = rng.normal(size=n), _covariance(rng, n)
+    fast, ref = StructuredUKF(x, P, obs), StructuredUKF(x, P, obs)
+    ref._nb = None
+    fast.predict(fx, Q)
+    ref.predict(fx, Q)
+    assert fast.repairs == ref.repairs == 1
+    assert np.array_equal(fast.P, ref.P) and np.array_equal(fast.x, ref.x)
+    np.testing.assert_allclose(fast.sigmas, ref.sigmas, rtol=0, atol=1e-12)

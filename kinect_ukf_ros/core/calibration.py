@@ -188,7 +188,7 @@ def tracked_lengths(links: tuple[np.ndarray, np.ndarray], positions_m: np.ndarra
     (``links``, e.g. ``chain.link_parent_obs, chain.link_child_obs`` for the chain's joints); NaN
     where an end is not tracked (state 2)."""
     a, b = links
-    if _kernels is not None:  # the same bits
+    if _kernels is not None and np.issubdtype(states.dtype, np.integer):  # the same bits
         c = np.ascontiguousarray
         return _kernels.tracked_lengths(
             c(positions_m, dtype=float), c(states, dtype=np.int64), c(a, dtype=np.int64), c(b, dtype=np.int64), _TRACKED

@@ -648,7 +648,7 @@ class ChainFilter:
         # angles (linear: x[prior_idx] = 0) follows as an exact linear Kalman update, which is
         # the same posterior as one joint update (the unscented transform of a linear function
         # is exact), with a smaller innovation covariance to invert.
-        if _kernels is not None:  # the same numbers, one call
+        if _kernels is not None and obs_state.dtype == np.int64:  # the same numbers, one call (frame_rows' states)
             z, r, R = _kernels.observation(
                 obs_pos,
                 np.ascontiguousarray(obs_state, dtype=np.int64),
