@@ -25,8 +25,10 @@ def test_when_the_upper_chain_stops_the_lower_goes_on_and_diagnostics_report_err
     skeleton = ros_probe.subscribe(MarkerArray, graph.SKELETON_TOPIC)
     lengths = ros_probe.subscribe(JointState, graph.LINK_LENGTHS_TOPIC)
     diagnostics = ros_probe.subscribe(DiagnosticArray, graph.DIAGNOSTICS_TOPIC, 10, keep=from_node(graph.MERGER_NAME))
+    # 2 s, not less: the first 50 frames must come out merged, and on a loaded 2-core machine one chain's
+    # result has been seen to reach the merger more than 0.5 s after the other's.
     ros_procs.start_graph(
-        graph_for_test(exercise="US", replay_file=SHIPPED, extra={graph.MERGER_NAME: {"chain_timeout_s": 0.5}})
+        graph_for_test(exercise="US", replay_file=SHIPPED, extra={graph.MERGER_NAME: {"chain_timeout_s": 2.0}})
     )
     ros_probe.release_when_matched()
     assert ros_probe.spin_until(lambda: len(joint_states) >= 50, timeout_s=30)
