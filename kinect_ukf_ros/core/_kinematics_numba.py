@@ -74,12 +74,15 @@ def forward_kinematics_kernel(x2, axis_index, axis_sign, block_parent, link_bloc
     vec = np.empty((n_l, 3))
     vec0 = np.empty((n_l, 3))
     via, last = _path_parents(path)
+    if n_s == 0:
+        return out
+    x0 = x2[0]
     for s in range(n_s):
         x = x2[s]
         for b in range(n_b):
             i0, i1, i2 = axis_index[b, 0], axis_index[b, 1], axis_index[b, 2]
             p = block_parent[b]
-            if s > 0 and (p < 0 or same[p]) and _same_angles(x, x2[0], i0, i1, i2):
+            if s > 0 and (p < 0 or same[p]) and _same_angles(x, x0, i0, i1, i2):
                 same[b] = True
                 continue
             same[b] = False
@@ -114,7 +117,7 @@ def forward_kinematics_kernel(x2, axis_index, axis_sign, block_parent, link_bloc
             b = link_block[li]
             k = length_idx[li]
             length = x[k]
-            if s > 0 and same[b] and _same(length, x2[0, k]):
+            if s > 0 and same[b] and _same(length, x0[k]):
                 vec[li, 0], vec[li, 1], vec[li, 2] = vec0[li, 0], vec0[li, 1], vec0[li, 2]
                 continue
             g = frames0 if same[b] else frames
