@@ -457,6 +457,30 @@ def test_a_serialized_joint_state_reads_as_the_deserialized_message_does():
     assert cdr.state_fields(b"\x00\x00\x00\x00" + raw[4:]) is None  # big-endian CDR: left to rclpy
 
 
+def test_a_joint_state_cut_short_or_with_an_impossible_count_is_refused():
+    """cdr.state_fields on every prefix of a serialized JointState raises SerializedError (never returns
+    fields from bytes that end early), and so does a name count larger than the message."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from kinect_ukf_ros.ros import cdr
+    from kinect_ukf_ros.ros import conversions as conv
+
+    msg = JointState(name=["pelvis_flexion", "knee"], position=[0.5, -1.0], velocity=[2.0, 3.0])
+    msg.header.stamp = conv.time_msg_from_ns(12_345)
+    msg.header.frame_id = "cam"
+    raw = serialize_message(msg)
+    end = len(raw) - 4  # the message ends with the empty effort's count; the serializer pads to 8 bytes
+    assert cdr.state_fields(raw[:end])["name"] == ["pelvis_flexion", "knee"]
+    for cut in range(2, end):
+        with pytest.raises(cdr.SerializedError):
+            cdr.state_fields(raw[:cut])
+    forged = bytearray(raw)
+    forged[20:24] = (10**6).to_bytes(4, "little")  # the name count, after the 4-byte frame_id "cam\0"
+    with pytest.raises(cdr.SerializedError, match="more names than bytes"):
+        cdr.state_fields(bytes(forged))
+
+
 def test_joint_states_serialized_here_read_as_the_message_rclpy_serializes():
     """cdr.joint_state_bytes (what the filters and the merger publish) deserializes, in rclpy, to the
     JointState that serialize_message would have sent: names, position, velocity, an empty effort and the

@@ -71,8 +71,39 @@ class _Repeats:
         self.known.insert(0, (run, parsed))
         del self.known[4:]
 
+    def sequence(self, raw: bytes, o: int, read_item, what: str) -> tuple[list, int]:
+        """``(items, offset after the sequence)`` of the CDR sequence at ``o`` (a uint32 count, then each item
+        read by ``read_item(raw, o) -> (item, o)``), parsed once per distinct byte run and then recognised.
+        Raises :class:`SerializedError` (naming ``what``) for a count larger than the message."""
+        seen = self.match(raw, o)
+        if seen is not None:
+            run, items = seen
+            return items, o + len(run)
+        start = o
+        (count,) = _U32.unpack_from(raw, o)
+        o += 4
+        if count > len(raw):
+            raise SerializedError(f"more {what} than bytes")
+        items = []
+        for _ in range(count):
+            item, o = read_item(raw, o)
+            items.append(item)
+        self.add(raw[start:o], items)
+        return items, o
+
 
 _CLOUD_FIELDS = _Repeats()
+
+
+def _point_field(raw: bytes, o: int) -> tuple[SimpleNamespace, int]:
+    """One sensor_msgs/PointField at ``o``: ``(field, offset after it)``."""
+    name, o = _string(raw, o)
+    o = _align(o, 4)
+    (offset,) = _U32.unpack_from(raw, o)
+    datatype = raw[o + 4]
+    o = _align(o + 5, 4)
+    (n,) = _U32.unpack_from(raw, o)
+    return SimpleNamespace(name=name, offset=offset, datatype=datatype, count=n), o + 4
 
 
 def cloud_fields(raw: bytes) -> dict | None:
@@ -88,27 +119,7 @@ def cloud_fields(raw: bytes) -> dict | None:
         o = _align(o, 4)
         height, width = _U32X2.unpack_from(raw, o)
         o += 8
-        seen = _CLOUD_FIELDS.match(raw, o)
-        if seen is not None:
-            run, fields = seen
-            o += len(run)
-        else:
-            start = o
-            (count,) = _U32.unpack_from(raw, o)
-            o += 4
-            if count > len(raw):
-                raise SerializedError("more fields than bytes")
-            fields = []
-            for _ in range(count):
-                name, o = _string(raw, o)
-                o = _align(o, 4)
-                (offset,) = _U32.unpack_from(raw, o)
-                datatype = raw[o + 4]
-                o = _align(o + 5, 4)
-                (n,) = _U32.unpack_from(raw, o)
-                o += 4
-                fields.append(SimpleNamespace(name=name, offset=offset, datatype=datatype, count=n))
-            _CLOUD_FIELDS.add(raw[start:o], fields)
+        fields, o = _CLOUD_FIELDS.sequence(raw, o, _point_field, "fields")
         is_bigendian = bool(raw[o])
         o = _align(o + 1, 4)
         point_step, _row_step, n_data = _U32X3.unpack_from(raw, o)
@@ -143,21 +154,7 @@ def state_fields(raw: bytes) -> dict | None:
     try:
         sec, nanosec, frame_id, o = _header(raw)
         o = _align(o, 4)
-        seen = _STATE_NAMES.match(raw, o)
-        if seen is not None:
-            run, names = seen
-            o += len(run)
-        else:
-            start = o
-            (count,) = _U32.unpack_from(raw, o)
-            o += 4
-            if count > len(raw):
-                raise SerializedError("more names than bytes")
-            names = []
-            for _ in range(count):
-                name, o = _string(raw, o)
-                names.append(name)
-            _STATE_NAMES.add(raw[start:o], names)
+        names, o = _STATE_NAMES.sequence(raw, o, _string, "names")
         arrays = []
         for _ in range(3):
             o = _align(o, 4)
