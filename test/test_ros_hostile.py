@@ -31,6 +31,28 @@ def test_sequence_gaps_count_lost_messages_and_a_restarted_publisher_sets_a_new_
     assert sequence_number({"publication_sequence_number": 0}) is None and sequence_number(None) is None
 
 
+def test_the_merger_counts_states_lost_after_the_last_one_taken_once_the_filter_says_the_driver_finished():
+    """The last states of a replay lost on the way to the merger leave no gap behind them: the merger counts the
+    filter's results_out minus the last sequence number it took, once the filter's status says the driver
+    finished (not before: more are then on their way), recomputed as later states come in."""
+    from kinect_ukf_ros.ros.merger_node import _ChainIn
+
+    inp = _ChainIn("lower")
+    for seq in (1, 2, 3, 5):  # one lost before the last: a gap
+        inp.seq.update(seq)
+    inp.status = {"results_out": "9", "driver_finished": "false"}
+    assert (inp.lost_at_end(), inp.drops()["merger_queue_overflow"]) == (0, 1)  # still filtering: no count yet
+    inp.status = {"results_out": "9", "driver_finished": "true"}
+    assert (inp.lost_at_end(), inp.drops()["merger_queue_overflow"]) == (4, 5)  # 6..9 never came
+    inp.seq.update(6)  # one of them was on its way
+    assert (inp.lost_at_end(), inp.drops()["merger_queue_overflow"]) == (3, 4)
+    inp.status = {"results_out": "6", "driver_finished": "true"}
+    assert inp.lost_at_end() == 0
+    assert _ChainIn("upper").lost_at_end() == 0  # nothing taken: a merger that never saw this chain counts nothing
+    inp.status = {"results_out": "", "driver_finished": "true"}
+    assert inp.lost_at_end() == 0
+
+
 def test_drop_log_says_the_first_drop_then_at_most_once_per_period_with_the_count():
     from kinect_ukf_ros.ros.drops import DropLog
 
@@ -493,6 +515,7 @@ def test_frames_lost_after_the_last_one_taken_are_counted_once_the_driver_report
         return status_values(status)
 
     say(False, 0)
+    assert ros_probe.spin_until(lambda: latest().get("driver_finished") == "false", timeout_s=15), latest()
     frames = [f for f in read_recording(SHIPPED).frames if f.bodies]
     base_ns = time.time_ns() - 60 * 10**9
     for k in range(40):
@@ -503,6 +526,6 @@ def test_frames_lost_after_the_last_one_taken_are_counted_once_the_driver_report
     say(True, 60)  # 20 more went out and never came
     assert ros_probe.spin_until(lambda: latest()["queue_overflow_at_end"] == "20", timeout_s=15), latest()
     v = latest()
-    assert (v["frames_in"], v["frames_dropped_queue_overflow"]) == ("40", "20")
+    assert (v["frames_in"], v["frames_dropped_queue_overflow"], v["driver_finished"]) == ("40", "20", "true")
     say(True, 40)  # a count the node has all of: nothing lost
     assert ros_probe.spin_until(lambda: latest()["frames_dropped_queue_overflow"] == "0", timeout_s=15), latest()

@@ -569,6 +569,8 @@ class FilterNode(Node):
             **{f"frames_dropped_{k}": str(self._drops.counts.get(k, 0)) for k in FRAME_DROP_REASONS},
             "frames_dropped_queue_overflow": str(self._drops.counts.get("queue_overflow", 0) + self._lost_at_end()),
             "queue_overflow_at_end": str(self._lost_at_end()),
+            # The driver said it finished: results_out then tells the merger how many states there were.
+            "driver_finished": str(self._driver_final_seq is not None).lower(),
             **{f"markers_dropped_{k}": str(self._drops.counts.get(k, 0)) for k in MARKER_DROP_REASONS},
             "time_jumps_back": str(self._time_jumps["back"]),
             "time_jumps_forward": str(self._time_jumps["forward"]),

@@ -35,7 +35,8 @@ Nothing non-finite is published: such a frame is skipped and counted.
 Per chain, /diagnostics also carries the chain filter's counters (one key per field of
 core.counters.ChainCounters, as of its last result), the filter's drops by reason (``filter_frames_dropped_*``,
 ``filter_markers_dropped_*``) and the merger's own (``merger_dropped_queue_overflow``: state
-messages lost on the way, from DDS sequence gaps; ``merger_dropped_late``: results whose frame
+messages lost on the way, from DDS sequence gaps, and once the filter's status says the driver finished, the
+ones after the last taken, also alone as ``merger_queue_overflow_at_end``; ``merger_dropped_late``: results whose frame
 had gone out without them; ``merger_dropped_non_finite``); a chain whose drops grew since the
 last report is WARN, naming the reasons. ``max_pending_frames`` bounds the frames waiting for
 their other chain. The driver's status (kinect/driver_status) is carried as ``<merger>: driver``.
@@ -101,6 +102,17 @@ class _ChainIn:
         self.non_finite = 0  # results holding NaN/inf (not from our filter_node): ignored
         self.reported_drops = 0  # drops counted up to the last diagnostics (WARN when it grows)
 
+    def lost_at_end(self) -> int:
+        """State messages the filter published after the last one taken here that never came: its
+        ``results_out`` (one state message each) minus the last sequence number taken, once its status says the
+        driver finished (before that more are on their way, and a gap before a later one counts them); 0 before
+        anything was taken. Recomputed at each status, so a state still on its way is counted once, where it
+        ends."""
+        out = self.status.get("results_out", "")
+        if self.status.get("driver_finished") != "true" or self.seq.last is None or not out.isdigit():
+            return 0
+        return max(0, int(out) - self.seq.last)
+
     def drops(self) -> dict[str, int]:
         """Frames this chain dropped or lost, by reason: the filter's own (its status) and the merger's."""
         out = {
@@ -108,7 +120,7 @@ class _ChainIn:
             for k, v in self.status.items()
             if k.startswith("frames_dropped_") and v.lstrip("-").isdigit()
         }
-        out["merger_queue_overflow"] = self.seq.lost
+        out["merger_queue_overflow"] = self.seq.lost + self.lost_at_end()
         out["merger_late"] = self.late
         out["merger_non_finite"] = self.non_finite
         return out
@@ -558,7 +570,8 @@ class MergerNode(Node):
             # The chain filter's counters (cumulative since its calibration), as of its last result.
             **{k: str(v) for k, v in (inp.last or ChainCounters()).counts().items()},
             # Frames dropped, by reason: the filter's (filter_frames_dropped_*) and the merger's.
-            "merger_dropped_queue_overflow": str(inp.seq.lost),
+            "merger_dropped_queue_overflow": str(inp.seq.lost + inp.lost_at_end()),
+            "merger_queue_overflow_at_end": str(inp.lost_at_end()),
             "merger_dropped_late": str(inp.late),
             "merger_dropped_non_finite": str(inp.non_finite),
         }
