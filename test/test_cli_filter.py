@@ -179,3 +179,54 @@ def test_lost_after_must_be_finite_and_not_negative(tmp_path, capsys, value, mes
     assert exit_.value.code == 2
     assert capsys.readouterr().err == f"kinect-ukf filter: error: argument --lost-after: {message} (see --help)\n"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_short_recording_is_filtered_in_one_process(tmp_path, monkeypatch):
+    """Below ``PARALLEL_MIN_FRAMES`` no second process is started (its start costs more than it saves)."""
+    import kinect_ukf_ros.cli.filter_cmd as filter_cmd
+    import kinect_ukf_ros.core.pipeline as pipeline
+
+    assert 154 < filter_cmd.PARALLEL_MIN_FRAMES
+
+    def refuse():
+        raise AssertionError("a chain worker was started for a short recording")
+
+    monkeypatch.setattr(pipeline, "ChainWorker", refuse)
+    assert main(["filter", str(SAMPLE), "--exercise", "US", "-o", str(tmp_path / "out.csv")]) == 0
+
+
+def test_two_processes_write_the_bytes_of_one(tmp_path, monkeypatch):
+    """At or above ``PARALLEL_MIN_FRAMES`` the upper chain runs in a worker started before the chain
+    filter is imported: the output file is byte for byte the one-process one."""
+    import kinect_ukf_ros.cli.filter_cmd as filter_cmd
+    import kinect_ukf_ros.core.pipeline as pipeline
+
+    started = []
+    real = pipeline.ChainWorker
+    monkeypatch.setattr(pipeline, "ChainWorker", lambda: started.append(1) or real())
+    one, two = tmp_path / "one.csv", tmp_path / "two.csv"
+    filter_cmd.filter_file(SAMPLE, one, "US", parallel=False)
+    assert started == []
+    monkeypatch.setattr(filter_cmd, "PARALLEL_MIN_FRAMES", 154)
+    filter_cmd.filter_file(SAMPLE, two, "US", parallel=True)
+    assert started == [1]
+    assert one.read_bytes() == two.read_bytes()
+
+
+def test_a_worker_started_for_a_run_that_fails_is_stopped(tmp_path, monkeypatch):
+    """An error between the worker's start and the filtering (here: the limits file) leaves no process."""
+    import multiprocessing as mp
+
+    import kinect_ukf_ros.cli.filter_cmd as filter_cmd
+    import kinect_ukf_ros.config as config
+    from kinect_ukf_ros.core.errors import UserError
+
+    def broken():
+        raise UserError("limits.yaml: cannot read")
+
+    monkeypatch.setattr(filter_cmd, "PARALLEL_MIN_FRAMES", 1)
+    monkeypatch.setattr(config, "load_limits", broken)
+    with pytest.raises(UserError, match="limits.yaml"):
+        filter_cmd.filter_file(SAMPLE, tmp_path / "out.csv", "US", parallel=True)
+    assert mp.active_children() == []
+    assert not (tmp_path / "out.csv").exists()

@@ -69,3 +69,69 @@ def test_nothing_for_the_resource_tracker_to_report(monkeypatch, recording):
     monkeypatch.setattr(resource_tracker, "register", lambda name, rtype: (registered.append(rtype), real(name, rtype)))
     run(recording, True)
     assert registered == []
+
+
+@pytest.fixture(scope="module")
+def chains(recording):
+    from kinect_ukf_ros.core.chain_filter import filter_chain
+
+    t, p, s = recording
+    return {c: filter_chain(c, load_profile("US"), t, p, s, limits=load_limits()) for c in ("lower", "upper")}
+
+
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("case", ["paired", "some_unpaired", "lower_only", "upper_only", "empty"])
+def test_the_merged_table_is_the_per_frame_merge_bit_for_bit(chains, case):
+    """``assemble`` merges many frames at once (``merge.merge_rows``): the same bytes as one
+    ``merge_step(...).row()`` per frame, NaN columns of a missing chain and the row order included."""
+    lower, upper = chains["lower"], chains["upper"]
+    if case == "some_unpaired":  # frames only one chain has, at the start, in the middle and at the end
+        lower = lower[5:60] + lower[70:150]
+        upper = upper[:40] + upper[50:]
+    elif case == "lower_only":
+        upper = []
+    elif case == "upper_only":
+        lower = []
+    elif case == "empty":
+        lower = upper = []
+    table = pipeline.assemble(lower, upper, "US").table
+    assert same_bits(table, pipeline.assemble_rows(lower, upper))
+    if case == "some_unpaired":
+        assert np.isnan(table).any(axis=1).sum() == 5 + 10 + 10 + 4
+
+
+def test_packed_results_come_back_the_same(chains):
+    """What the upper chain's process sends (``pack_results``) unpacks to results equal field by
+    field, with the same types, and the same bytes in every array."""
+    import dataclasses
+
+    results = list(chains["upper"])
+    results[3] = dataclasses.replace(results[3], angle_sd_rad=None, velocity_sd_rad_s=None)  # a mixed field
+    back = pipeline.unpack_results(pipeline.pack_results(results))
+    assert len(back) == len(results)
+    for a, b in zip(results, back):
+        for f in dataclasses.fields(a):
+            x, y = getattr(a, f.name), getattr(b, f.name)
+            assert type(x) is type(y), f.name
+            if isinstance(x, np.ndarray):
+                assert same_bits(x, y), f.name
+            else:
+                assert x == y, f.name
+    assert pipeline.unpack_results(pipeline.pack_results([])) == []
+
+
+def test_a_worker_started_early_is_used_and_stopped(recording):
+    """A ``ChainWorker`` started before the job (``kinect-ukf filter`` starts it before importing the
+    chain filter) gives the numbers of one process; one never used is stopped by ``close``."""
+    t, p, s = recording
+    worker = pipeline.ChainWorker()
+    a = pipeline.filter_recording(t, p, s, load_profile("US"), limits=load_limits(), worker=worker)
+    assert not worker.proc.is_alive()
+    assert same_bits(a.table, run(recording, False).table)
+    unused = pipeline.ChainWorker()
+    unused.close()
+    unused.close()  # a second time: nothing
+    assert mp.active_children() == []

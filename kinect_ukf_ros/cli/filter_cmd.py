@@ -32,6 +32,13 @@ from ..io.rosbag import is_bag
 from . import add_bag_options, exercise_choices
 from .interrupts import committing
 
+#: Frames from which ``kinect-ukf filter FILE`` runs the upper chain in a second process. Below it
+#: the second process's start (a Python start and the package's import with numba's kernels, ~1.1 s
+#: of CPU, mostly alongside this process's own import) and the transfer of the results cost more
+#: wall time than running the two chains one after the other saves (docs/speed.md, "2026-12-22,
+#: offline throughput"). The output is the same either way.
+PARALLEL_MIN_FRAMES = 900
+
 
 @dataclass
 class FilterSummary:
@@ -182,7 +189,8 @@ def filter_file(
     exercise : str
         Exercise profile name (any profile in config/profiles.yaml).
     parallel : bool
-        Run the two chains at once (the upper one in a spawned process).
+        Run the two chains at once (the upper one in a spawned process) if the recording has at
+        least :data:`PARALLEL_MIN_FRAMES` frames; one after the other in this process otherwise.
     progress_bar : bool
         Show progress on stderr (:class:`.progress.Progress`: a bar on a terminal, else a line
         every few seconds).
@@ -207,34 +215,42 @@ def filter_file(
     UserError
         Bad input, output that would overwrite the input, unwritable output.
     """
-    from ..config import load_limits, load_profile
-    from ..core.pipeline import filter_recording
-    from ..io.moment_file import file_moment_log
-
     start = time.perf_counter()
     output_file(output_path, [input_path])
     recording = read_recording(input_path, topic=topic, convention=convention)
     times_s, positions_m, states = recording.main_participant(lost_after_s=lost_after_s)
     if not (states > 0).any():
         raise UserError(f"{input_path}: nobody is in view in any frame")
-    bar = None
-    if progress_bar:
-        from .progress import Progress
+    from ..core.pipeline import ChainWorker, filter_recording
 
-        bar = Progress(2 * len(times_s), str(input_path), unit="chain-frame")
+    # The upper chain's process, started before the chain filter is imported here (with numba's
+    # kernels, ~1 s), so that both processes import at once; only for a recording whose chain
+    # work outweighs the process's start (PARALLEL_MIN_FRAMES).
+    worker = ChainWorker() if parallel and len(times_s) >= PARALLEL_MIN_FRAMES else None
+    bar = None
     try:
+        from ..config import load_limits, load_profile
+        from ..io.moment_file import file_moment_log
+
+        if progress_bar:
+            from .progress import Progress
+
+            bar = Progress(2 * len(times_s), str(input_path), unit="chain-frame")
         result = filter_recording(
             times_s,
             positions_m,
             states,
             load_profile(exercise),
-            parallel=parallel,
+            parallel=worker is not None,
             limits=load_limits(),
             smooth=smooth,
             moment_log=file_moment_log if smooth else None,
             progress=None if bar is None else bar.update,
+            worker=worker,
         )
     finally:
+        if worker is not None:
+            worker.close()  # a worker filter_recording never took (an error before it): stopped
         if bar is not None:
             bar.close()
     with committing() if last_write else contextlib.nullcontext():

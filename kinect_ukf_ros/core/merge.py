@@ -148,3 +148,72 @@ def merge_step(lower: StepResult | None, upper: StepResult | None) -> MergedStep
         nis={c: r.nis for c, r in results.items()},
         results=results,
     )
+
+
+def _mean(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.mean(arrays, axis=0)`` with its operations, for stacks of frames: the first summed with
+    the next ones in order, then divided by their count (so the same bits as :func:`merge_step`'s
+    mean of one frame's values)."""
+    total = arrays[0].copy()
+    for a in arrays[1:]:
+        total += a
+    total /= len(arrays)
+    return total
+
+
+def merge_rows(lower: list[StepResult] | None, upper: list[StepResult] | None) -> np.ndarray:
+    """The rows of many frames at once: row i is ``merge_step(lower[i], upper[i]).row()``, bit for bit.
+
+    One chain may be None (absent in every one of these frames, as ``merge_step(x, None)``), not
+    both; the lists present have the same length (the frames already paired). The frames' arrays
+    are stacked and merged column by column, with the per-frame function's operations in its order
+    (the roots' mean, each chain's translation, a joint of two chains taken from the first), which
+    costs a few numpy calls per column instead of ~100 Python operations per frame.
+
+    Returns
+    -------
+    ndarray, shape (n_frames, len(output_columns()))
+    """
+    results = {c: r for c, r in (("lower", lower), ("upper", upper)) if r is not None}
+    if not results:
+        raise ValueError("merge_rows needs at least one chain's results")
+    sizes = {len(r) for r in results.values()}
+    if len(sizes) != 1:
+        raise ValueError(f"merge_rows: the chains' results are not paired (lengths {sorted(sizes)})")
+    n = sizes.pop()
+    cols = _column_index()
+    out = np.full((n, len(cols)), np.nan)
+    if n == 0:
+        return out
+    positions = {c: np.array([s.positions_m for s in r], dtype=float) for c, r in results.items()}
+    root = _mean([p[:, 0] for p in positions.values()])
+    taken: set[str] = set()
+    for c, p in positions.items():
+        shifted = p + (root - p[:, 0])[:, None, :]
+        for k, name in zip(range(p.shape[1]), CHAINS[c].joint_names):
+            if name in taken or name not in MODELLED_JOINTS:
+                continue
+            taken.add(name)
+            i = cols[f"{name}_x"]
+            out[:, i : i + 3] = shifted[:, k]
+    i = cols["spine_base_x"]
+    out[:, i : i + 3] = root
+    out[:, 0] = [s.time_s for s in next(iter(results.values()))]
+    for c, r in results.items():
+        chain = CHAINS[c]
+        angles = np.array([s.angles_rad for s in r], dtype=float)
+        velocities = np.array([s.velocities_rad_s for s in r], dtype=float)
+        for d, name in enumerate(chain.dof_names):
+            out[:, cols[name]] = angles[:, d]
+            out[:, cols[f"{name}_vel"]] = velocities[:, d]
+    i = cols["spine_base_vx"]
+    out[:, i : i + 3] = _mean([np.array([s.root_velocity_m_s for s in r], dtype=float) for r in results.values()])
+    for c, r in results.items():
+        lengths = np.array([s.lengths_m for s in r], dtype=float)
+        for k, name in enumerate(CHAINS[c].link_names):
+            out[:, cols[name]] = lengths[:, k]
+    for c, r in results.items():
+        out[:, cols[f"nis_{c}"]] = [s.nis for s in r]
+        out[:, cols[f"observed_{c}"]] = [s.n_observed for s in r]
+        out[:, cols[f"gated_{c}"]] = [s.gated_mask for s in r]
+    return out

@@ -8,20 +8,27 @@ merge_step frame by frame, so the two give the same numbers.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import multiprocessing as mp
 import signal
 import threading
 import traceback
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .chain_filter import StepResult, filter_chain
 from .chains import CHAIN_NAMES
-from .merge import merge_step, output_columns
 from .profiles import Profile, get_profile
-from .smoother import MomentLog
+
+if TYPE_CHECKING:
+    from .chain_filter import StepResult
+    from .smoother import MomentLog
+
+# The chain filter, the merge and the smoother (and with them numba and its compiled kernels, ~1 s
+# of a process's start) are imported where they are used, not with this module: a caller starts a
+# ChainWorker first, so that the worker process imports them while the caller does the same.
 
 
 @dataclass
@@ -61,14 +68,56 @@ def _worker(chain: str, job_in, out) -> None:
     line) when an interrupted run ends before they are finalised.
     """
     try:
+        from .chain_filter import filter_chain  # while the parent imports it too, before the job comes
+
         profile, times, positions, states, engine, options = job_in.recv()
         job_in.close()
         progress = _delta(lambda d: out.send(("progress", chain, d)))
         results = filter_chain(chain, profile, times, positions, states, engine=engine, progress=progress, **options)
-        out.send(("done", chain, results))
+        out.send(("done", chain, pack_results(results)))
     except BaseException:  # report any failure to the parent instead of dying silently
         with contextlib.suppress(OSError):
             out.send(("error", chain, traceback.format_exc()))
+
+
+def pack_results(results: list[StepResult]) -> dict:
+    """One chain's results as a few arrays, for the pipe from the worker (:func:`unpack_results`
+    gives them back): a field whose values are all arrays (not 0-d) of one shape and dtype is one stacked
+    array, one whose values are all of one type among bool, int, float and str is one list, any
+    other field stays a list of its values.
+
+    Pickling 3600 ``StepResult`` objects (seven small arrays each) took ~0.15 s each way for a
+    2-minute recording's upper chain; the stacked arrays pickle in milliseconds.
+    """
+    from .chain_filter import StepResult
+
+    packed: dict = {"n": len(results), "fields": {}}
+    for f in dataclasses.fields(StepResult):
+        values = [getattr(r, f.name) for r in results]
+        if values and all(type(v) is np.ndarray for v in values):
+            first = values[0]
+            if first.ndim and all(v.shape == first.shape and v.dtype == first.dtype for v in values):
+                packed["fields"][f.name] = ("array", np.stack(values))
+                continue
+        kinds = {type(v) for v in values}
+        if len(kinds) == 1 and kinds <= {bool, int, float, str}:
+            packed["fields"][f.name] = ("scalar", values)
+            continue
+        packed["fields"][f.name] = ("list", values)
+    return packed
+
+
+def unpack_results(packed: dict) -> list[StepResult]:
+    """The results :func:`pack_results` packed, field for field equal and of the same types (a
+    stacked field's arrays are rows of one array)."""
+    from .chain_filter import StepResult
+
+    n = packed["n"]
+    columns = {}
+    for name, (how, values) in packed["fields"].items():
+        columns[name] = list(values) if how == "array" else values
+    names = list(columns)
+    return [StepResult(**{name: columns[name][i] for name in names}) for i in range(n)]
 
 
 def _send_job(conn, job) -> None:
@@ -78,6 +127,47 @@ def _send_job(conn, job) -> None:
         conn.send(job)
     with contextlib.suppress(OSError):
         conn.close()
+
+
+class ChainWorker:
+    """The upper chain's spawned process, started before its job is known.
+
+    Starting it costs the process a Python start and the package's import with numba's compiled
+    kernels (~1.1 s of CPU at load 2): started before this process imports the same (the chain
+    filter is imported only when a recording is filtered), the two imports run at once on two
+    cores. :func:`filter_recording` takes it (``worker=``) and stops it; :meth:`close` stops one
+    that was never used (a bad input found after it started) and does nothing after that.
+    """
+
+    def __init__(self) -> None:
+        ctx = mp.get_context("spawn")
+        job_in, self.job_out = ctx.Pipe(duplex=False)
+        self.out_in, out_out = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_worker, args=("upper", job_in, out_out), daemon=True)
+        try:
+            with children_ignore_sigint():
+                self.proc.start()
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            # The parent keeps only its own ends: the worker's exit then closes the result pipe (EOF).
+            job_in.close()
+            out_out.close()
+
+    def close(self, wait: bool = False) -> None:
+        """Stop the process and close the pipes: with ``wait``, give it 5 s to end on its own first
+        (it has sent its results), else stop it now (SIGTERM). Nothing happens a second time."""
+        proc = self.proc
+        if proc.pid is not None:
+            if wait:
+                proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=5)
+        for conn in (self.job_out, self.out_in):
+            with contextlib.suppress(OSError):
+                conn.close()
 
 
 def filter_recording(
@@ -92,6 +182,7 @@ def filter_recording(
     limits: dict | None = None,
     smooth: bool = False,
     moment_log: Callable[[int], MomentLog] | None = None,
+    worker: ChainWorker | None = None,
 ) -> RecordingResult:
     """Filter one person's recording with both chains and merge them.
 
@@ -117,6 +208,9 @@ def filter_recording(
     moment_log : callable, optional
         Where each chain keeps its forward moments for the smoother (``filter_chain``; default in
         memory). Picklable: the upper chain's process makes its own log with it.
+    worker : ChainWorker, optional
+        With ``parallel``, the upper chain's process, started earlier (one is started here
+        otherwise); taken over: it is stopped when this returns or raises (without ``parallel``, at once).
     """
     options = {"gating": gating, "limits": limits, "smooth": bool(smooth), "moment_log": moment_log}
     profile = get_profile(exercise)
@@ -124,19 +218,23 @@ def filter_recording(
     positions_m = np.asarray(positions_m, dtype=float)
     states = np.asarray(states)
     results: dict[str, list[StepResult]] = {}
+    if worker is not None and not parallel:
+        worker.close()
+        worker = None
     if parallel:
         # The upper chain (the longer step) in one spawned process, the lower one here meanwhile:
         # one interpreter start and one import of the package fewer than a process per chain.
-        ctx = mp.get_context("spawn")
-        job_in, job_out = ctx.Pipe(duplex=False)
-        out_in, out_out = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_worker, args=("upper", job_in, out_out), daemon=True)
+        if worker is None:
+            worker = ChainWorker()  # before the import below: the worker imports meanwhile
+        from .chain_filter import filter_chain
+
+        proc, job_out, out_in = worker.proc, worker.job_out, worker.out_in
 
         def handle(kind, chain, payload):
             if kind == "progress" and progress is not None:
                 progress(payload)
             elif kind == "done":
-                results[chain] = payload
+                results[chain] = unpack_results(payload)
             elif kind == "error":
                 raise RuntimeError(f"{chain} chain failed:\n{payload}")
 
@@ -161,12 +259,8 @@ def filter_recording(
                 progress(d)
             drain()
 
+        finished = False
         try:
-            with children_ignore_sigint():
-                proc.start()
-            # The parent keeps only its own ends: the worker's exit then closes the result pipe (EOF).
-            job_in.close()
-            out_out.close()
             job = (profile.to_dict() | {"name": profile.name}, times_s, positions_m, states, engine, options)
             threading.Thread(target=_send_job, args=(job_out, job), name="chain-job", daemon=True).start()
             results["lower"] = filter_chain(
@@ -181,17 +275,12 @@ def filter_recording(
             )
             while "upper" not in results:
                 receive(1.0)
-        except BaseException:  # Ctrl-C included: the worker ignores SIGINT, so stop it now
-            if proc.pid is not None and proc.is_alive():
-                proc.terminate()
-            raise
-        finally:
-            if proc.pid is not None:
-                proc.join(timeout=5)
-                if proc.is_alive():
-                    proc.terminate()
-            out_in.close()
+            finished = True
+        finally:  # Ctrl-C included: the worker ignores SIGINT, so it is stopped here unless it is done
+            worker.close(wait=finished)
     else:
+        from .chain_filter import filter_chain
+
         for c in CHAIN_NAMES:
             results[c] = filter_chain(
                 c,
@@ -242,7 +331,38 @@ def _delta(progress: Callable[[int], None]) -> Callable[[int], None]:
 
 
 def assemble(lower: list[StepResult], upper: list[StepResult], profile: str) -> RecordingResult:
-    """Pair the two chains' results frame by frame (by time) and merge them."""
+    """Pair the two chains' results frame by frame (by time) and merge them.
+
+    The table is that of :func:`assemble_rows` (each frame's ``merge_step(...).row()``: the lower
+    chain's frames in order, then the upper chain's frames the lower one lacks, sorted by time,
+    stably), computed a group of frames at a time by :func:`~.merge.merge_rows`, bit for bit the same.
+    """
+    from .merge import merge_rows, output_columns
+
+    by_time = {r.time_s: r for r in upper}
+    paired = [by_time.get(lo.time_s) for lo in lower]
+    both = [i for i, up in enumerate(paired) if up is not None]
+    alone = [i for i, up in enumerate(paired) if up is None]
+    lower_times = {r.time_s for r in lower}
+    upper_only = [up for up in upper if up.time_s not in lower_times]
+    cols = output_columns()
+    table = np.empty((len(lower) + len(upper_only), len(cols)))
+    if both:
+        table[both] = merge_rows([lower[i] for i in both], [paired[i] for i in both])
+    if alone:
+        table[alone] = merge_rows([lower[i] for i in alone], None)
+    if upper_only:
+        table[len(lower) :] = merge_rows(None, upper_only)
+    if len(table):
+        table = table[np.argsort(table[:, 0], kind="stable")]
+    return RecordingResult(cols, table, lower, upper, profile)
+
+
+def assemble_rows(lower: list[StepResult], upper: list[StepResult]) -> np.ndarray:
+    """:func:`assemble`'s table the straightforward way, one ``merge_step`` per frame (the
+    reference its tests compare with; the ROS merger node merges so, a frame at a time)."""
+    from .merge import merge_step, output_columns
+
     by_time = {r.time_s: r for r in upper}
     rows = []
     for lo in lower:
@@ -251,8 +371,7 @@ def assemble(lower: list[StepResult], upper: list[StepResult], profile: str) -> 
     for up in upper:
         if up.time_s not in lower_times:
             rows.append(merge_step(None, up).row())
-    cols = output_columns()
-    table = np.array(rows).reshape(-1, len(cols))
+    table = np.array(rows).reshape(-1, len(output_columns()))
     if len(table):
         table = table[np.argsort(table[:, 0], kind="stable")]
-    return RecordingResult(cols, table, lower, upper, profile)
+    return table
