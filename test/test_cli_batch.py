@@ -469,3 +469,32 @@ def test_the_temporaries_a_run_removes(tmp_path):
         (tmp_path / name).write_text("x")
     assert remove_temporaries(tmp_path, ["r00_filtered.csv", MANIFEST]) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(kept)
+
+
+def _probe_worker():
+    import sys
+
+    return signal.getsignal(signal.SIGINT) == signal.SIG_IGN, "kinect_ukf_ros.core.chain_filter" in sys.modules
+
+
+def test_local_workers_come_with_the_chain_filter_imported_and_ignore_ctrl_c():
+    """The pool's workers fork from a server that imported the chain filter once (not one import per
+    worker), and ignore SIGINT as spawned workers started in ``children_ignore_sigint`` do."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from kinect_ukf_ros.cli import batch
+    from kinect_ukf_ros.core.pipeline import children_ignore_sigint
+
+    context = batch._pool_context()
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        assert context.get_start_method() == "spawn"
+        return
+    assert context.get_start_method() == "forkserver"
+    pool = ProcessPoolExecutor(2, mp_context=context, initializer=batch._worker_init)
+    try:
+        with children_ignore_sigint():
+            futures = [pool.submit(_probe_worker) for _ in range(2)]
+        assert [f.result(timeout=120) for f in futures] == [(True, True)] * 2
+    finally:
+        pool.shutdown()

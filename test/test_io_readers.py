@@ -322,3 +322,28 @@ def test_two_minutes_read_the_same_in_every_format(tmp_path):
 def test_names_list_is_the_sdk_order():
     assert header(False)[1:5] == [f"{JOINT_NAMES[0]}_{c}" for c in ("x", "y", "z", "state")]
     assert header(False)[-1] == "thumb_right_state" and len(header(True)) == 2 + 100
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["1,2,3", "", ",", ",,", "1,,2", ",1", "1,", " ,1", "1, ,2", "1,\t", "1, 2", "nan,1", "1,2,3,\t,", "1 ,2", "a"],
+)
+def test_the_empty_field_shortcut_is_the_regex(text):
+    """``_empty_as_nan`` skips the empty-field pattern for texts it cannot match: the same text and count."""
+    from kinect_ukf_ros.io.project_csv import _EMPTY_FIELD, _empty_as_nan
+
+    assert _empty_as_nan(text) == _EMPTY_FIELD.subn("nan", text)
+
+
+def test_the_empty_field_shortcut_is_the_regex_on_any_text():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from kinect_ukf_ros.io.project_csv import _EMPTY_FIELD, _empty_as_nan
+
+    @settings(max_examples=500, deadline=None)
+    @given(st.text(alphabet=",0123456789.e-nan \t\n", max_size=40))
+    def check(text):
+        assert _empty_as_nan(text) == _EMPTY_FIELD.subn("nan", text)
+
+    check()

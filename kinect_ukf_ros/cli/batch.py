@@ -10,8 +10,10 @@ The contract (docs/formats.md, "Folders and datasets"):
   command exits 1 if any failed.
 * The manifest is written by this process alone (never by a worker), atomically, as files finish
   (by a thread, as often as :data:`MANIFEST_COST_RATIO` allows, and on every exit, Ctrl-C included).
-* Local workers (``--jobs N``): spawned processes. A worker that dies (killed, out of memory) breaks
-  the pool; the files it held go to a new pool, each at most :data:`MAX_ATTEMPTS` times in all.
+* Local workers (``--jobs N``): processes forked from a fork server that has imported the chain
+  filter once (spawned processes where there is none: :func:`_pool_context`). A worker that dies
+  (killed, out of memory) breaks the pool; the files it held go to a new pool, each at most
+  :data:`MAX_ATTEMPTS` times in all.
 * A Dask cluster (``--scheduler ADDRESS``): one task per file, run where the workers see the same
   paths (a shared file system). The scheduler reruns the tasks of a lost worker (up to its
   ``distributed.scheduler.allowed-failures``, default 3, then the file fails). A task writes a staged
@@ -138,6 +140,26 @@ def _stop_workers(pool: ProcessPoolExecutor) -> None:
             process.terminate()
 
 
+#: What the local workers' fork server imports once, before it forks them (:func:`_pool_context`).
+POOL_PRELOAD = ("kinect_ukf_ros.cli.batch", "kinect_ukf_ros.cli.filter_cmd", "kinect_ukf_ros.core.chain_filter")
+
+
+def _pool_context():
+    """The local workers' start method: a fork server that has imported :data:`POOL_PRELOAD` (the
+    chain filter with numba's compiled kernels: ~1.1 s of CPU per import at load 2) and forks each
+    worker from there, so a run pays that import once instead of once per worker; a spawned
+    worker where there is no fork server (Windows). A forked worker starts as a fresh one would
+    (the server is a clean interpreter, not this process): nothing of this run's state, SIGINT
+    ignored as the server had it from :func:`~kinect_ukf_ros.core.pipeline.children_ignore_sigint`."""
+    import multiprocessing
+
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return get_context("spawn")
+    context = get_context("forkserver")
+    context.set_forkserver_preload(list(POOL_PRELOAD))
+    return context
+
+
 def run_local(tasks: list[Task], jobs: int, on_result: Callable[[Task, dict], None]) -> None:
     """Filter ``tasks`` in ``jobs`` spawned processes, calling ``on_result`` here as each finishes.
 
@@ -149,8 +171,10 @@ def run_local(tasks: list[Task], jobs: int, on_result: Callable[[Task, dict], No
 
     from ..core.pipeline import children_ignore_sigint
 
+    context = _pool_context()
+
     def new_pool() -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_worker_init)
+        return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
 
     def settle(future) -> bool:
         """Take a finished future's result; False if the pool broke under it (the file then goes again)."""

@@ -97,6 +97,17 @@ def parse(path: Path | str, text: str) -> Recording:
 _EMPTY_FIELD = re.compile(r"(?<![^,])[ \t]*(?![^,])")
 
 
+def _empty_as_nan(text: str) -> tuple[str, int]:
+    """``_EMPTY_FIELD.subn("nan", text)``: every empty (or blank) field of ``text`` as ``nan``, and
+    their count. The pattern can only match at ``,,``, at a comma at either end, at a space or a
+    tab, or in an empty text; without any of them (a whole file, in most recordings) the text is
+    returned as it is, after a few substring searches instead of the regex's pass (as long as
+    numpy's parse of the text, ~3 ms for 150 frames)."""
+    if text and ",," not in text and text[0] != "," and text[-1] != "," and " " not in text and "\t" not in text:
+        return text, 0
+    return _EMPTY_FIELD.subn("nan", text)
+
+
 def parse_lines(path: Path | str, numbered: Iterable[tuple[int, str]]) -> Recording:
     """Parse a project CSV from its numbered non-blank lines, streamed block by block.
 
@@ -185,7 +196,7 @@ def _block_values(path: Path, layout: _Layout, texts: list[str], numbers: list[i
     n = len(texts)
     nobody = np.array([i is None for i in ids], dtype=bool) if layout.has_body else np.zeros(n, dtype=bool)
     lines = np.asarray(numbers, dtype=np.int64)
-    text, n_empty = _EMPTY_FIELD.subn("nan", ",".join(texts))
+    text, n_empty = _empty_as_nan(",".join(texts))
     values = _fast_floats(text, ",", n * layout.n_cols)
     if values is not None:
         values = values.reshape(n, layout.n_cols)
