@@ -2,6 +2,7 @@
 
 import copy
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -227,3 +228,22 @@ def test_frame_counts_are_validated_never_raise_anything_else(key, value):
         assert not ok and key in str(exc)
     else:
         assert ok and getattr(profile, key) == int(value)
+
+
+@pytest.mark.parametrize("chain", ["lower", "upper"])
+def test_the_process_covariance_function_is_process_covariance_bit_for_bit(chain):
+    """``ProcessCovariance`` (what the chain filter builds Q with each frame) gives the bytes of
+    ``process_covariance`` at every elapsed time: none, under a frame, one, jittered, long, absurd."""
+    from kinect_ukf_ros.core.chains import get_chain
+    from kinect_ukf_ros.core.profiles import ProcessCovariance, chain_value_velocity_idx, process_covariance
+
+    c = get_chain(chain)
+    q = load_profile("US").process_variance(c)
+    pairs = chain_value_velocity_idx(c)
+    f = ProcessCovariance(q, pairs)
+    rng = np.random.default_rng(3)
+    dts = [0.0, -1.0, 1e-9, 0.01, 1 / 30, 1 / 30 + 1e-12, 0.0334, 0.1, 2.5, 1e5, 1e12, float("inf"), float("nan")]
+    dts += list(rng.uniform(0.02, 0.05, 200)) + list(rng.exponential(1.0, 50))
+    for dt in dts:
+        a, b = f(dt), process_covariance(q, pairs, dt)
+        assert a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes(), dt

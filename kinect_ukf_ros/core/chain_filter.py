@@ -92,7 +92,7 @@ from .limits import (
     clip_state,
     observed_flexion,
 )
-from .profiles import Profile, get_profile, process_covariance
+from .profiles import ProcessCovariance, Profile, get_profile
 from .skeleton import FRAME_PERIOD_S, JOINT_INDEX, TrackingState
 from .smoother import MomentLog, smooth_results
 from .structured_ukf import StructuredUKF, observed_state_idx
@@ -345,6 +345,7 @@ class ChainFilter:
     def _set_noise(self) -> None:
         self._q = self.profile.process_variance(self.chain)
         self._q_by_dt: dict[float, np.ndarray] = {}  # Q(dt) of the elapsed times met (see _process_covariance)
+        self._q_of_dt = ProcessCovariance(self._q, self._advance_idx)  # process_covariance's bits, faster
         scale = self.profile.observation_scale(self.chain)
         self._r_tracked = self.profile.observation_variance_m2 * scale
         self._r_inferred = self._r_tracked * self.profile.inferred_variance_scale
@@ -456,7 +457,7 @@ class ChainFilter:
         if Q is None:
             if len(self._q_by_dt) >= 32:
                 self._q_by_dt.clear()
-            Q = process_covariance(self._q, self._advance_idx, dt)
+            Q = self._q_of_dt(dt)
             Q.flags.writeable = False
             self._q_by_dt[dt] = Q
         return Q

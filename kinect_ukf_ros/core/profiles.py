@@ -209,6 +209,45 @@ def process_covariance(q_frame: np.ndarray, pairs: tuple[np.ndarray, np.ndarray]
     return Q
 
 
+class ProcessCovariance:
+    """:func:`process_covariance` of one ``(q_frame, pairs)`` as a function of ``dt_s``: the same
+    matrix, bit for bit, for every ``dt_s``.
+
+    The chain filter builds Q(dt) every frame (a recording's jittered stamps seldom repeat a
+    ``dt``); :func:`process_covariance`'s diagonal matrix, fancy-indexed reads and writes cost ~30
+    us a frame at load 2, most of it numpy's per-call overhead. Here what does not depend on
+    ``dt`` is computed once (the velocity noises, ``T * T`` and ``T`` times them, the flat
+    positions written), and each call does the same floating-point operations in the same order
+    on the same values, then writes them into a zero matrix.
+    """
+
+    def __init__(self, q_frame: np.ndarray, pairs: tuple[np.ndarray, np.ndarray]) -> None:
+        self.q_frame = np.array(q_frame, dtype=float)
+        pos, vel = (np.asarray(i, dtype=np.intp) for i in pairs)
+        n = len(self.q_frame)
+        T = 1.0 / FRAME_RATE_HZ
+        qv = self.q_frame[vel]
+        self._n, self._pos = n, pos
+        self._ttqv = T * T * qv  # the first product of process_covariance's variance term
+        self._tqv = T * qv  # and of its covariance term
+        self._diag = np.arange(n) * (n + 1)
+        self._pos_vel = pos * n + vel
+        self._vel_pos = vel * n + pos
+
+    def __call__(self, dt_s: float) -> np.ndarray:
+        s = float(dt_s) * FRAME_RATE_HZ
+        if not s > 1.0:
+            return np.diag(max(s, 0.0) * self.q_frame)
+        d = s * self.q_frame
+        d[self._pos] += self._ttqv * (s - 1.0) * s * (2.0 * s - 1.0) / 6.0
+        off = self._tqv * s * (s - 1.0) / 2.0
+        Q = np.zeros(self._n * self._n)
+        Q[self._diag] = d
+        Q[self._pos_vel] = off
+        Q[self._vel_pos] = off
+        return Q.reshape(self._n, self._n)
+
+
 def _positive(name: str, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ProfileError(f"profile {name!r}: {key} must be a number, got {value!r}")
