@@ -32,7 +32,7 @@ from ..io.rosbag import is_bag
 from . import add_bag_options, exercise_choices
 from .interrupts import committing
 
-#: Frames from which ``kinect-ukf filter FILE`` runs the upper chain in a second process. Below it
+#: Frames from which ``kinect-ukf filter FILE`` runs one chain in a second process. Below it
 #: the second process's start (a Python start and the package's import with numba's kernels, ~1.1 s
 #: of CPU, mostly alongside this process's own import) and the transfer of the results cost more
 #: wall time than running the two chains one after the other saves (docs/speed.md, "2026-12-22,
@@ -189,7 +189,7 @@ def filter_file(
     exercise : str
         Exercise profile name (any profile in config/profiles.yaml).
     parallel : bool
-        Run the two chains at once (the upper one in a spawned process) if the recording has at
+        Run the two chains at once (one in a spawned process) if the recording has at
         least :data:`PARALLEL_MIN_FRAMES` frames; one after the other in this process otherwise.
     progress_bar : bool
         Show progress on stderr (:class:`.progress.Progress`: a bar on a terminal, else a line
@@ -223,7 +223,7 @@ def filter_file(
         raise UserError(f"{input_path}: nobody is in view in any frame")
     from ..core.pipeline import ChainWorker, filter_recording
 
-    # The upper chain's process, started before the chain filter is imported here (with numba's
+    # The second chain's process, started before the chain filter is imported here (with numba's
     # kernels, ~1 s), so that both processes import at once; only for a recording whose chain
     # work outweighs the process's start (PARALLEL_MIN_FRAMES).
     worker = ChainWorker() if parallel and len(times_s) >= PARALLEL_MIN_FRAMES else None

@@ -86,8 +86,8 @@ def pack_results(results: list[StepResult]) -> dict:
     array, one whose values are all of one type among bool, int, float and str is one list, any
     other field stays a list of its values.
 
-    Pickling 3600 ``StepResult`` objects (seven small arrays each) took ~0.15 s each way for a
-    2-minute recording's upper chain; the stacked arrays pickle in milliseconds.
+    Pickling one chain's 3600 ``StepResult`` objects of a 2-minute recording (seven small arrays
+    each) took ~0.3 s of CPU, both ways together; the stacked arrays ~0.1 s.
     """
     from .chain_filter import StepResult
 
@@ -129,8 +129,15 @@ def _send_job(conn, job) -> None:
         conn.close()
 
 
+#: The chain filtered in the spawned process when the two run at once: the lower one, whose step is
+#: the shorter (~0.25 against ~0.35 ms a frame with numba), so that it makes up for the process's
+#: later start and the transfer of its results, and both chains end about together (~0.25 s sooner
+#: for a 2-minute recording than the other way round).
+WORKER_CHAIN = "lower"
+
+
 class ChainWorker:
-    """The upper chain's spawned process, started before its job is known.
+    """The spawned process of one chain (:data:`WORKER_CHAIN`), started before its job is known.
 
     Starting it costs the process a Python start and the package's import with numba's compiled
     kernels (~1.1 s of CPU at load 2): started before this process imports the same (the chain
@@ -143,7 +150,7 @@ class ChainWorker:
         ctx = mp.get_context("spawn")
         job_in, self.job_out = ctx.Pipe(duplex=False)
         self.out_in, out_out = ctx.Pipe(duplex=False)
-        self.proc = ctx.Process(target=_worker, args=("upper", job_in, out_out), daemon=True)
+        self.proc = ctx.Process(target=_worker, args=(WORKER_CHAIN, job_in, out_out), daemon=True)
         try:
             with children_ignore_sigint():
                 self.proc.start()
@@ -196,7 +203,8 @@ def filter_recording(
     exercise : dict or Profile
         The profile (``kinect_ukf_ros.config.load_profile`` reads one by name).
     parallel : bool
-        Run the two chains at once: the upper one in a spawned process, the lower one here.
+        Run the two chains at once: the lower one (:data:`WORKER_CHAIN`) in a spawned process, the
+        upper one here.
     progress : callable, optional
         Called with the number of chain-frames just completed (the total is 2 N).
     engine, gating, limits
@@ -207,9 +215,9 @@ def filter_recording(
         in the chain's own process), then the merge as for the filter.
     moment_log : callable, optional
         Where each chain keeps its forward moments for the smoother (``filter_chain``; default in
-        memory). Picklable: the upper chain's process makes its own log with it.
+        memory). Picklable: the worker's process makes its own log with it.
     worker : ChainWorker, optional
-        With ``parallel``, the upper chain's process, started earlier (one is started here
+        With ``parallel``, the worker chain's process, started earlier (one is started here
         otherwise); taken over: it is stopped when this returns or raises (without ``parallel``, at once).
     """
     options = {"gating": gating, "limits": limits, "smooth": bool(smooth), "moment_log": moment_log}
@@ -222,13 +230,14 @@ def filter_recording(
         worker.close()
         worker = None
     if parallel:
-        # The upper chain (the longer step) in one spawned process, the lower one here meanwhile:
-        # one interpreter start and one import of the package fewer than a process per chain.
+        # One chain in a spawned process, the other one here meanwhile: one interpreter start and
+        # one import of the package fewer than a process per chain.
         if worker is None:
             worker = ChainWorker()  # before the import below: the worker imports meanwhile
         from .chain_filter import filter_chain
 
         proc, job_out, out_in = worker.proc, worker.job_out, worker.out_in
+        (here,) = (c for c in CHAIN_NAMES if c != WORKER_CHAIN)
 
         def handle(kind, chain, payload):
             if kind == "progress" and progress is not None:
@@ -251,7 +260,7 @@ def filter_recording(
             raise RuntimeError(f"a chain filter process died (exit code {proc.exitcode})") from None
 
         def drain():  # the worker's messages so far, without waiting
-            while "upper" not in results and out_in.poll():
+            while WORKER_CHAIN not in results and out_in.poll():
                 receive(0.0)
 
         def lower_progress(d):
@@ -263,8 +272,8 @@ def filter_recording(
         try:
             job = (profile.to_dict() | {"name": profile.name}, times_s, positions_m, states, engine, options)
             threading.Thread(target=_send_job, args=(job_out, job), name="chain-job", daemon=True).start()
-            results["lower"] = filter_chain(
-                "lower",
+            results[here] = filter_chain(
+                here,
                 profile,
                 times_s,
                 positions_m,
@@ -273,7 +282,7 @@ def filter_recording(
                 progress=_delta(lower_progress),
                 **options,
             )
-            while "upper" not in results:
+            while WORKER_CHAIN not in results:
                 receive(1.0)
             finished = True
         finally:  # Ctrl-C included: the worker ignores SIGINT, so it is stopped here unless it is done
