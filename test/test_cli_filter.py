@@ -196,8 +196,8 @@ def test_a_short_recording_is_filtered_in_one_process(tmp_path, monkeypatch):
 
 
 def test_two_processes_write_the_bytes_of_one(tmp_path, monkeypatch):
-    """At or above ``PARALLEL_MIN_FRAMES`` the upper chain runs in a worker started before the chain
-    filter is imported: the output file is byte for byte the one-process one."""
+    """At or above ``PARALLEL_MIN_FRAMES``, with a core free, one chain runs in a worker started
+    before the chain filter is imported: the output file is byte for byte the one-process one."""
     import kinect_ukf_ros.cli.filter_cmd as filter_cmd
     import kinect_ukf_ros.core.pipeline as pipeline
 
@@ -208,6 +208,10 @@ def test_two_processes_write_the_bytes_of_one(tmp_path, monkeypatch):
     filter_cmd.filter_file(SAMPLE, one, "US", parallel=False)
     assert started == []
     monkeypatch.setattr(filter_cmd, "PARALLEL_MIN_FRAMES", 154)
+    monkeypatch.setattr(filter_cmd, "idle_core", lambda: False)  # a busy machine: one process
+    filter_cmd.filter_file(SAMPLE, two, "US", parallel=True)
+    assert started == []
+    monkeypatch.setattr(filter_cmd, "idle_core", lambda: True)
     filter_cmd.filter_file(SAMPLE, two, "US", parallel=True)
     assert started == [1]
     assert one.read_bytes() == two.read_bytes()
@@ -225,8 +229,24 @@ def test_a_worker_started_for_a_run_that_fails_is_stopped(tmp_path, monkeypatch)
         raise UserError("limits.yaml: cannot read")
 
     monkeypatch.setattr(filter_cmd, "PARALLEL_MIN_FRAMES", 1)
+    monkeypatch.setattr(filter_cmd, "idle_core", lambda: True)
     monkeypatch.setattr(config, "load_limits", broken)
     with pytest.raises(UserError, match="limits.yaml"):
         filter_cmd.filter_file(SAMPLE, tmp_path / "out.csv", "US", parallel=True)
     assert mp.active_children() == []
     assert not (tmp_path / "out.csv").exists()
+
+
+def test_idle_core_reads_the_load(monkeypatch):
+    import os
+
+    import kinect_ukf_ros.cli.filter_cmd as filter_cmd
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.9, 0.0, 0.0))
+    assert filter_cmd.idle_core()
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.2, 0.0, 0.0))
+    assert not filter_cmd.idle_core()
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert not filter_cmd.idle_core()

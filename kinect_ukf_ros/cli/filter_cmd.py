@@ -40,6 +40,22 @@ from .interrupts import committing
 PARALLEL_MIN_FRAMES = 900
 
 
+def idle_core() -> bool:
+    """Whether another CPU is likely free for the second chain's process: the 1-minute load average
+    at most the usable CPUs less one. On a busy machine the second process only adds its start's
+    CPU (measured: 2-minute recording, 2 cores at load 1.8-2.1: 5.5-5.9 s wall in two processes,
+    4.0-4.7 s in one)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # Windows
+        return cpus >= 2
+    return cpus >= 2 and load <= cpus - 1
+
+
 @dataclass
 class FilterSummary:
     """What one filtered file amounts to.
@@ -190,7 +206,8 @@ def filter_file(
         Exercise profile name (any profile in config/profiles.yaml).
     parallel : bool
         Run the two chains at once (one in a spawned process) if the recording has at
-        least :data:`PARALLEL_MIN_FRAMES` frames; one after the other in this process otherwise.
+        least :data:`PARALLEL_MIN_FRAMES` frames and a CPU looks free (:func:`idle_core`); one
+        after the other in this process otherwise (the same output).
     progress_bar : bool
         Show progress on stderr (:class:`.progress.Progress`: a bar on a terminal, else a line
         every few seconds).
@@ -225,8 +242,8 @@ def filter_file(
 
     # The second chain's process, started before the chain filter is imported here (with numba's
     # kernels, ~1 s), so that both processes import at once; only for a recording whose chain
-    # work outweighs the process's start (PARALLEL_MIN_FRAMES).
-    worker = ChainWorker() if parallel and len(times_s) >= PARALLEL_MIN_FRAMES else None
+    # work outweighs the process's start (PARALLEL_MIN_FRAMES), when a core is free for it.
+    worker = ChainWorker() if parallel and len(times_s) >= PARALLEL_MIN_FRAMES and idle_core() else None
     bar = None
     try:
         from ..config import load_limits, load_profile
