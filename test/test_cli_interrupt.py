@@ -151,6 +151,8 @@ def test_ctrl_c_while_the_chain_workers_start(tmp_path, recording):
         "        yield\n"
         "    os.killpg(os.getpgid(0), signal.SIGINT)\n"
         "pl.children_ignore_sigint = then_interrupt\n"
+        "import kinect_ukf_ros.cli.filter_cmd as fc\n"
+        "fc.idle_core = lambda: True  # a chain worker whatever the machine's load\n"
         "from kinect_ukf_ros.cli import main\n"
         "sys.exit(main(sys.argv[1:]))\n"
     )
@@ -246,3 +248,35 @@ def test_ctrl_c_in_the_backward_pass_leaves_no_moment_file(tmp_path, recording):
     assert proc.returncode == 130 and messages(err) == ["kinect-ukf: interrupted"], err
     assert not out.exists() and list(tmp.iterdir()) == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]
+
+
+def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt(monkeypatch, capsys):
+    """A Ctrl-C in a Python function that a numba kernel calls comes out as a SystemError raised from
+    the KeyboardInterrupt: one line and exit 130 as for any Ctrl-C; another SystemError is not hidden."""
+    import kinect_ukf_ros.cli as cli
+
+    def compiled_kernel(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("CPUDispatcher(<function observation>) returned a result with an exception set") from exc
+
+    monkeypatch.setattr(cli, "build_parser", lambda: _parser_for(compiled_kernel))
+    assert cli.main(["x"]) == 130
+    assert capsys.readouterr().err == "kinect-ukf: interrupted\n"
+
+    def bug(args):
+        raise SystemError("something else")
+
+    monkeypatch.setattr(cli, "build_parser", lambda: _parser_for(bug))
+    with pytest.raises(SystemError, match="something else"):
+        cli.main(["x"])
+
+
+def _parser_for(func):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("x")
+    parser.set_defaults(func=func)
+    return parser

@@ -96,6 +96,24 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("kinect-ukf: interrupted", file=sys.stderr)
         return 130
+    except SystemError as exc:
+        if not _from_interrupt(exc):
+            raise
+        print("kinect-ukf: interrupted", file=sys.stderr)
+        return 130
+
+
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` was caused by a KeyboardInterrupt: a Ctrl-C that lands in a Python function
+    that numba's compiled code calls (its ``_numba_unpickle``) comes out of the kernel as a
+    SystemError ("returned a result with an exception set") raised from the KeyboardInterrupt."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 if __name__ == "__main__":  # pragma: no cover

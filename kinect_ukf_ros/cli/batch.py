@@ -146,7 +146,7 @@ POOL_PRELOAD = ("kinect_ukf_ros.cli.batch", "kinect_ukf_ros.cli.filter_cmd", "ki
 
 def _pool_context():
     """The local workers' start method: a fork server that has imported :data:`POOL_PRELOAD` (the
-    chain filter with numba's compiled kernels: ~1.1 s of CPU per import at load 2) and forks each
+    chain filter with numba's compiled kernels: about a second of CPU per import) and forks each
     worker from there, so a run pays that import once instead of once per worker; a spawned
     worker where there is no fork server (Windows). A forked worker starts as a fresh one would
     (the server is a clean interpreter, not this process): nothing of this run's state, SIGINT

@@ -33,18 +33,17 @@ from . import add_bag_options, exercise_choices
 from .interrupts import committing
 
 #: Frames from which ``kinect-ukf filter FILE`` runs one chain in a second process. Below it
-#: the second process's start (a Python start and the package's import with numba's kernels, ~1.1 s
-#: of CPU, mostly alongside this process's own import) and the transfer of the results cost more
-#: wall time than running the two chains one after the other saves (docs/speed.md, "2026-12-22,
-#: offline throughput"). The output is the same either way.
+#: the second process's later start (a Python start and the package's import with numba's kernels,
+#: mostly alongside this process's own import) and the transfer of the results cost more wall time
+#: than running the two chains one after the other saves (the break-even is estimated in
+#: docs/speed.md, "2026-12-22, offline throughput"). The output is the same either way.
 PARALLEL_MIN_FRAMES = 900
 
 
 def idle_core() -> bool:
     """Whether another CPU is likely free for the second chain's process: the 1-minute load average
-    at most the usable CPUs less one. On a busy machine the second process only adds its start's
-    CPU (measured: 2-minute recording, 2 cores at load 1.8-2.1: 5.5-5.9 s wall in two processes,
-    4.0-4.7 s in one)."""
+    at most the usable CPUs less one. Without a free CPU the second process only adds its start's
+    CPU to the wall time (docs/speed.md, "One process or two, and when")."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux

@@ -86,8 +86,8 @@ def pack_results(results: list[StepResult]) -> dict:
     array, one whose values are all of one type among bool, int, float and str is one list, any
     other field stays a list of its values.
 
-    Pickling one chain's 3600 ``StepResult`` objects of a 2-minute recording (seven small arrays
-    each) took ~0.3 s of CPU, both ways together; the stacked arrays ~0.1 s.
+    Why: pickling thousands of ``StepResult`` objects (seven small arrays each) costs about three
+    times as much CPU as the stacked arrays, on both sides of the pipe (docs/speed.md).
     """
     from .chain_filter import StepResult
 
@@ -130,9 +130,8 @@ def _send_job(conn, job) -> None:
 
 
 #: The chain filtered in the spawned process when the two run at once: the lower one, whose step is
-#: the shorter (~0.25 against ~0.35 ms a frame with numba), so that it makes up for the process's
-#: later start and the transfer of its results, and both chains end about together (~0.25 s sooner
-#: for a 2-minute recording than the other way round).
+#: the shorter, so that it makes up for the process's later start and the transfer of its results,
+#: and both chains end about together (measured sooner than the other way round: docs/speed.md).
 WORKER_CHAIN = "lower"
 
 
@@ -140,7 +139,7 @@ class ChainWorker:
     """The spawned process of one chain (:data:`WORKER_CHAIN`), started before its job is known.
 
     Starting it costs the process a Python start and the package's import with numba's compiled
-    kernels (~1.1 s of CPU at load 2): started before this process imports the same (the chain
+    kernels (about a second): started before this process imports the same (the chain
     filter is imported only when a recording is filtered), the two imports run at once on two
     cores. :func:`filter_recording` takes it (``worker=``) and stops it; :meth:`close` stops one
     that was never used (a bad input found after it started) and does nothing after that.

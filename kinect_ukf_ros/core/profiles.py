@@ -214,8 +214,8 @@ class ProcessCovariance:
     matrix, bit for bit, for every ``dt_s``.
 
     The chain filter builds Q(dt) every frame (a recording's jittered stamps seldom repeat a
-    ``dt``); :func:`process_covariance`'s diagonal matrix, fancy-indexed reads and writes cost ~30
-    us a frame at load 2, most of it numpy's per-call overhead. Here what does not depend on
+    ``dt``), and :func:`process_covariance`'s time there is mostly numpy's per-call overhead
+    (docs/speed.md, "2026-12-22, offline throughput"). Here what does not depend on
     ``dt`` is computed once (the velocity noises, ``T * T`` and ``T`` times them, the flat
     positions written), and each call does the same floating-point operations in the same order
     on the same values, then writes them into a zero matrix.

@@ -101,8 +101,8 @@ def _empty_as_nan(text: str) -> tuple[str, int]:
     """``_EMPTY_FIELD.subn("nan", text)``: every empty (or blank) field of ``text`` as ``nan``, and
     their count. The pattern can only match at ``,,``, at a comma at either end, at a space or a
     tab, or in an empty text; without any of them (a whole file, in most recordings) the text is
-    returned as it is, after a few substring searches instead of the regex's pass (as long as
-    numpy's parse of the text, ~3 ms for 150 frames)."""
+    returned as it is, after a few substring searches instead of the regex's pass (which took as
+    long as numpy's parse of the text)."""
     if text and ",," not in text and text[0] != "," and text[-1] != "," and " " not in text and "\t" not in text:
         return text, 0
     return _EMPTY_FIELD.subn("nan", text)
