@@ -82,9 +82,8 @@ def _worker(chain: str, job_in, out) -> None:
 
 def pack_results(results: list[StepResult]) -> dict:
     """One chain's results as a few arrays, for the pipe from the worker (:func:`unpack_results`
-    gives them back): a field whose values are all arrays (not 0-d) of one shape and dtype is one stacked
-    array, one whose values are all of one type among bool, int, float and str is one list, any
-    other field stays a list of its values.
+    gives them back): a field whose values are all arrays (not 0-d) of one shape and dtype is one
+    stacked array; any other field is the list of its values.
 
     Why: pickling thousands of ``StepResult`` objects (seven small arrays each) costs about three
     times as much CPU as the stacked arrays, on both sides of the pipe (docs/speed.md).
@@ -99,10 +98,6 @@ def pack_results(results: list[StepResult]) -> dict:
             if first.ndim and all(v.shape == first.shape and v.dtype == first.dtype for v in values):
                 packed["fields"][f.name] = ("array", np.stack(values))
                 continue
-        kinds = {type(v) for v in values}
-        if len(kinds) == 1 and kinds <= {bool, int, float, str}:
-            packed["fields"][f.name] = ("scalar", values)
-            continue
         packed["fields"][f.name] = ("list", values)
     return packed
 
