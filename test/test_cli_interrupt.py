@@ -152,7 +152,8 @@ def test_ctrl_c_while_the_chain_workers_start(tmp_path, recording):
         "    os.killpg(os.getpgid(0), signal.SIGINT)\n"
         "pl.children_ignore_sigint = then_interrupt\n"
         "import kinect_ukf_ros.cli.filter_cmd as fc\n"
-        "fc.idle_core = lambda: True  # a chain worker whatever the machine's load\n"
+        "fc.idle_core = lambda: True  # a chain worker whatever the machine's load and the length\n"
+        "fc.PARALLEL_MIN_FRAMES = 1\n"
         "from kinect_ukf_ros.cli import main\n"
         "sys.exit(main(sys.argv[1:]))\n"
     )

@@ -33,11 +33,13 @@ from . import add_bag_options, exercise_choices
 from .interrupts import committing
 
 #: Frames from which ``kinect-ukf filter FILE`` runs one chain in a second process. Below it
-#: the second process's later start (a Python start and the package's import with numba's kernels,
-#: mostly alongside this process's own import) and the transfer of the results cost more wall time
-#: than running the two chains one after the other saves (the break-even is estimated in
-#: docs/speed.md, "2026-12-22, offline throughput"). The output is the same either way.
-PARALLEL_MIN_FRAMES = 900
+#: the second process's start (a Python start and the package's import with numba's kernels,
+#: alongside this process's own import), the two processes slowing each other and the transfer of
+#: the results cost more wall time than running the two chains one after the other saves: at 3600
+#: frames two processes were no faster on the project's 2-core machine with nothing else running
+#: (docs/speed.md, "2026-12-22, offline throughput"); twice that length is required. The output is
+#: the same either way.
+PARALLEL_MIN_FRAMES = 7200
 
 
 def idle_core() -> bool:
