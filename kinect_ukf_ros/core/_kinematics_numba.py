@@ -1,14 +1,14 @@
 """Forward kinematics compiled with numba: the same arithmetic as ``kinematics.forward_kinematics``.
 
-Optional: importing this module raises ImportError where numba is not installed, and
-``kinematics.py`` then keeps its numpy path. One loop per state, so one state or many give
-the same bits for the same state, as the numpy path does: a block whose angles (and parent's
-frame) are those of the first state reuses that state's frame, and a link of such a block with the
-first state's length its vector, computed by the same code from the same numbers (the sigma points
-of a state move few blocks each). ``cache=True`` keeps the compiled
-code beside the module (or in numba's user cache where that is not writable), so only the
-first run on a machine pays the compilation; every process still pays numba's import and the
-cache load (0.5-1 s of CPU here), at import.
+Optional: loaded by ``compiled.py`` (with ``_structured_numba.py``, both or neither); where
+numba is not installed, or cannot serve, ``kinematics.py`` keeps its numpy path. One loop per
+state, so one state or many give the same bits for the same state, as the numpy path does: a block
+whose angles (and parent's frame) are those of the first state reuses that state's frame, and a
+link of such a block with the first state's length its vector, computed by the same code from the
+same numbers (the sigma points of a state move few blocks each). ``cache=True`` keeps the compiled
+code in numba's cache (beside the module where that folder is writable, else the user's cache
+folder, or ``NUMBA_CACHE_DIR``), so only the first run for given sources pays the compilation;
+every process still pays numba's import and the cache load (0.5-1 s of CPU here), at import.
 """
 
 from __future__ import annotations

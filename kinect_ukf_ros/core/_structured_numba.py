@@ -1,17 +1,18 @@
 """The structured UKF's arithmetic compiled with numba: the numeric core of ``structured_ukf.py``.
 
-Optional: importing this module raises ImportError where numba is not installed, and
-``StructuredUKF`` keeps its numpy path. The same filter as that path, by the same formulas up to
-the order of the sums, with one change of method: the gains are applied through the Cholesky
-factor ``C`` of the innovation covariance (``S = C C^T``, ``V = C^-1 P_zx``: ``x += V^T C^-1 y``,
-``P -= V^T V``) instead of ``K = P_xz S^-1``, which is never formed (``test_core_structured_numba.py``
-states the agreement). Plain loops, no BLAS or LAPACK (numba's own would import scipy's, 0.2 s of
-CPU per process); every product is written so that its inner loop runs along contiguous rows, the
-large ones (the cross covariance, ``P - W W^T``, S, the Cholesky factors and the gain's solve) four
-dot products at a time. Also here: the chain filter's and screening's per-frame arithmetic (the
-frame's rows, its observation, the gate and its memory, the hinge test, the result's outputs), each
-the numpy code's numbers (where noted, the same bits) in one call. ``cache=True``: compiled once per
-machine, loaded from the cache at import (the cost per process is in docs/speed.md).
+Optional: loaded by ``compiled.py`` (with ``_kinematics_numba.py``, both or neither); where numba
+is not installed, or cannot serve, ``StructuredUKF`` keeps its numpy path. The same filter as that
+path, by the same formulas up to the order of the sums, with one change of method: the gains are
+applied through the Cholesky factor ``C`` of the innovation covariance (``S = C C^T``,
+``V = C^-1 P_zx``: ``x += V^T C^-1 y``, ``P -= V^T V``) instead of ``K = P_xz S^-1``, which is never formed
+(``test_core_structured_numba.py`` states the agreement). Plain loops, no BLAS or LAPACK (numba's
+own would import scipy's, 0.2 s of CPU per process); every product is written so that its inner
+loop runs along contiguous rows, the large ones (the cross covariance, ``P - W W^T``, S, the
+Cholesky factors and the gain's solve) four dot products at a time. Also here: the chain filter's
+and screening's per-frame arithmetic (the frame's rows, its observation, the gate and its memory,
+the hinge test, the result's outputs), each the numpy code's numbers (where noted, the same bits)
+in one call. ``cache=True``: compiled once for given sources and numba, loaded from the cache at
+import (the cost per process is in docs/speed.md).
 """
 
 from __future__ import annotations

@@ -25,12 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .chains import Chain
+from .compiled import load_kernels
 from .skeleton import JOINT_INDEX, TrackingState
 
-try:  # optional: the per-frame tracked lengths compiled (the "fast" extra)
-    from . import _structured_numba as _kernels
-except ImportError:
-    _kernels = None
+#: Optional: the per-frame tracked lengths compiled (the "fast" extra): ``_structured_numba``, or None (the numpy path).
+_kernels = load_kernels().structured
 
 _TRACKED = int(TrackingState.TRACKED)
 

@@ -79,6 +79,7 @@ from .calibration import (
     tracked_lengths,
 )
 from .chains import Chain, get_chain
+from .compiled import load_kernels
 from .counters import ChainCounters
 from .kinematics import forward_kinematics, kernel_arguments
 from .limits import (
@@ -98,10 +99,8 @@ from .smoother import MomentLog, smooth_results
 from .structured_ukf import StructuredUKF, observed_state_idx
 from .ukf import BatchedUKF, Engine, FilterpyUKF
 
-try:  # optional: the per-frame checks compiled (the "fast" extra)
-    from . import _structured_numba as _kernels
-except ImportError:
-    _kernels = None
+#: Optional: the per-frame checks compiled (the "fast" extra): ``_structured_numba``, or None (the numpy path).
+_kernels = load_kernels().structured
 
 #: UKF engines by name, each a factory ``(chain, x0, P0, repairs) -> Engine`` (``ukf.Engine``): the
 #: structured one (exact linear predict, sigma points over the observed states), the full-state

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .chains import Chain
+from .compiled import load_kernels
 
 
 def matrix_from_euler_xzy(ax: np.ndarray, az: np.ndarray, ay: np.ndarray) -> np.ndarray:
@@ -191,10 +192,8 @@ def _tables(chain: Chain) -> tuple:
     return t
 
 
-try:  # optional: the compiled kernel (pip install numba, or the project's "fast" extra)
-    from ._kinematics_numba import forward_kinematics_kernel as _kernel
-except ImportError:
-    _kernel = None
+#: Optional: the compiled kernel (the "fast" extra), or None (the numpy path).
+_kernel = None if load_kernels().kinematics is None else load_kernels().kinematics.forward_kinematics_kernel
 
 #: Which forward kinematics runs: "numba" or "numpy".
-FK_BACKEND = "numpy" if _kernel is None else "numba"
+FK_BACKEND = load_kernels().backend

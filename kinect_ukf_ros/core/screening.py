@@ -40,12 +40,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .compiled import load_kernels
 from .limits import HINGES, observed_flexion
 
-try:  # optional: the per-joint arithmetic compiled (the "fast" extra)
-    from . import _structured_numba as _kernels
-except ImportError:
-    _kernels = None
+#: Optional: the per-joint arithmetic compiled (the "fast" extra): ``_structured_numba``, or None (the numpy path).
+_kernels = load_kernels().structured
 
 #: The plain-distance swap test and the limb-below test act only on joints this far (m) from their prediction.
 SWAP_MIN_OFFSET_M = 0.08

@@ -45,6 +45,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from .compiled import load_kernels
 from .ukf import (
     ALPHA,
     BETA,
@@ -59,13 +60,11 @@ from .ukf import (
     unscented_transform,
 )
 
-try:  # optional: the compiled arithmetic (pip install numba, or the project's "fast" extra)
-    from . import _structured_numba as _kernels
-except ImportError:
-    _kernels = None
+#: Optional, the compiled arithmetic (the "fast" extra): ``_structured_numba``, or None (the numpy path).
+_kernels = load_kernels().structured
 
 #: Which arithmetic a new StructuredUKF runs: "numba" or "numpy".
-BACKEND = "numpy" if _kernels is None else "numba"
+BACKEND = load_kernels().backend
 
 
 class StructuredUKF:
