@@ -10,6 +10,7 @@ import argparse
 import importlib
 import sys
 
+from ..compile_notice import install as install_compile_notice
 from ..core.errors import UserError
 
 #: Subcommand modules, in the order ``--help`` lists them.
@@ -22,6 +23,7 @@ SUBCOMMANDS = (
     "evaluate_cmd",
     "score_cmd",
     "tune_cmd",
+    "warmup_cmd",
 )
 
 
@@ -83,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    install_compile_notice("kinect-ukf")  # before any subcommand imports the core (a cold compile says so)
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
