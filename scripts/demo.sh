@@ -8,6 +8,8 @@ scripts/bootstrap.sh
 rec=data/Ges01_wavehand.csv
 exercise=${EXERCISE:-US}
 mkdir -p out
+# The numba kernels compiled once here (about 30 s of CPU the first time), not by three nodes at once.
+.venv/bin/kinect-ukf warmup
 echo "== ROS graph: replaying $rec (profile $exercise)"
 export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-42} ROS_AUTOMATIC_DISCOVERY_RANGE=${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}
 .venv/bin/kinect-ukf launch --exercise "$exercise" --replay "$rec"
