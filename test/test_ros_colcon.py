@@ -110,6 +110,18 @@ def test_colcon_build_installs_a_runnable_filter_node(tmp_path, ros_procs, ros_p
         cwd=tmp_path,
     ).stdout.split()
     assert where[0].startswith(str(prefix)) and where[1] == str(prefix)  # the installed copy, not the source
+    # As on a robot after an install (docs/deployment.md): the kernels compiled once, before a node
+    # starts. With numba visible (KUKF_TEST_NUMBA=1) this compiles them into the fresh install tree,
+    # about 30 s of CPU (minutes on a loaded machine); without numba it says there is nothing to do.
+    warm = subprocess.run(
+        [sys.executable, "-m", "kinect_ukf_ros.cli", "warmup"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
+    assert warm.returncode == 0, warm.stdout + warm.stderr
 
     states = ros_probe.subscribe(JointState, "kinect_ukf/lower/state")
     ros_procs.env = env
@@ -130,3 +142,5 @@ def test_colcon_build_installs_a_runnable_filter_node(tmp_path, ros_procs, ros_p
         pub.publish(conv.markers_from_frame(f, conv.time_msg_from_ns(10**18 + round(f.time_s * 1e9))))
     assert ros_probe.spin_until(lambda: len(states) >= 40, 20), f"{len(states)} results"
     assert all(np.isfinite(m.position).all() for m in states)
+    node_log = ros_procs.procs[-1][2].read_text(errors="replace")
+    assert "compiling the filter's numba kernels" not in node_log, node_log  # the warm-up's cache served it
