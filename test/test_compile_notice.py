@@ -107,3 +107,30 @@ def test_the_nodes_and_the_command_install_the_notice_before_the_core_loads():
         "numba is not installed (the `fast` extra): the numpy path has nothing to compile",
         "['CompileNotice'] numpy",
     ]
+
+
+def test_ctrl_c_that_a_compiled_kernel_turned_into_a_system_error_is_an_interrupt(capsys, monkeypatch):
+    """numba's compiled code boxes a kernel's result through Python (``_numba_unpickle``); a Ctrl-C
+    handled in there came out of the kernel as "SystemError: ... returned a result with an exception
+    set", the KeyboardInterrupt as its cause (seen when SIGINT hit kinect-ukf filter in its first
+    frames). kinect-ukf reports it as the interrupt it is; any other SystemError propagates."""
+    from kinect_ukf_ros import cli
+    from kinect_ukf_ros.cli import warmup_cmd
+
+    def kernel_interrupted(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise SystemError("CPUDispatcher(<function link_errors>) returned a result with an exception set") from exc
+
+    def kernel_broken(args):
+        raise SystemError("something else")
+
+    for func, expected in ((kernel_interrupted, 130), (kernel_broken, None)):
+        monkeypatch.setattr(warmup_cmd, "run", func)
+        if expected is None:
+            with pytest.raises(SystemError):
+                cli.main(["warmup"])
+        else:
+            assert cli.main(["warmup"]) == expected
+            assert capsys.readouterr().err == "kinect-ukf: interrupted\n"

@@ -99,6 +99,25 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("kinect-ukf: interrupted", file=sys.stderr)
         return 130
+    except SystemError as exc:
+        # A compiled kernel's first call unpickles its constants through Python; Ctrl-C in there
+        # comes out of the kernel as "SystemError: ... returned a result with an exception set",
+        # the KeyboardInterrupt as its cause.
+        if not interrupted(exc):
+            raise
+        print("kinect-ukf: interrupted", file=sys.stderr)
+        return 130
+
+
+def interrupted(exc: BaseException) -> bool:
+    """Whether ``exc`` is, or was caused by, a KeyboardInterrupt."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 if __name__ == "__main__":  # pragma: no cover
