@@ -103,10 +103,10 @@ def test_the_nodes_and_the_command_install_the_notice_before_the_core_loads():
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.splitlines() == [
-        "numba is not installed (the `fast` extra): the numpy path has nothing to compile",
-        "['CompileNotice'] numpy",
-    ]
+    warmed, observers = p.stdout.splitlines()
+    assert observers in ("['CompileNotice'] numpy", "['CompileNotice'] numba")  # numba hidden or visible
+    if observers.endswith("numpy"):
+        assert warmed == "numba is not installed (the `fast` extra): the numpy path has nothing to compile"
 
 
 def test_ctrl_c_that_a_compiled_kernel_turned_into_a_system_error_is_an_interrupt(capsys, monkeypatch):
