@@ -106,8 +106,8 @@ def test_foreign_markers_without_state_are_tracked_and_azure_joints_are_mapped()
 
 
 def test_chain_state_message_round_trip_is_exact():
-    from kinect_ukf_ros.core.chain_filter import StepResult
     from kinect_ukf_ros.core.chains import get_chain
+    from kinect_ukf_ros.core.step_result import StepResult
     from kinect_ukf_ros.ros import conversions as conv
 
     rng = np.random.default_rng(3)
@@ -512,9 +512,9 @@ def test_a_serialized_chain_state_is_the_state_message():
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
-    from kinect_ukf_ros.core.chain_filter import StepResult
     from kinect_ukf_ros.core.chains import get_chain
     from kinect_ukf_ros.core.counters import COUNTER_NAMES
+    from kinect_ukf_ros.core.step_result import StepResult
     from kinect_ukf_ros.ros import conversions as conv
 
     rng = np.random.default_rng(13)
@@ -553,3 +553,34 @@ def test_a_serialized_chain_state_is_the_state_message():
         assert np.asarray(a.position).tobytes() == np.asarray(b.position).tobytes()
         assert np.asarray(a.velocity).tobytes() == np.asarray(b.velocity).tobytes()
         assert np.isfinite(np.asarray(b.position)).all()
+
+
+def test_the_merger_reads_and_merges_chain_states_without_the_filter_or_its_kernels():
+    """The merger runs no filter: importing its node, decoding both chains' state messages and merging
+    them loads neither ``core.chain_filter`` nor numba's kernels (about 170 MB and a second per process,
+    or a compile of its own on a fresh install)."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+import numpy as np
+import kinect_ukf_ros.ros.merger_node
+from kinect_ukf_ros.core.chains import get_chain
+from kinect_ukf_ros.core.merge import merge_step
+from kinect_ukf_ros.core.step_result import StepResult
+from kinect_ukf_ros.ros import conversions as conv
+back = {}
+for name in ("lower", "upper"):
+    chain = get_chain(name)
+    r = StepResult(chain=name, time_s=1.0, positions_m=np.zeros((chain.n_obs, 3)),
+        angles_rad=np.zeros(len(chain.dof_names)), velocities_rad_s=np.zeros(len(chain.dof_names)),
+        lengths_m=np.full(len(chain.link_names), 0.3), root_velocity_m_s=np.zeros(3), nis=1.0,
+        n_observed=chain.n_obs, predict_only=False)
+    back[name] = conv.result_from_state_msg(conv.state_msg_from_result(r, chain, conv.time_msg_from_ns(10**9)), chain)
+merge_step(back["lower"], back["upper"])
+loaded = [m for m in ("kinect_ukf_ros.core.chain_filter", "kinect_ukf_ros.core._structured_numba",
+    "kinect_ukf_ros.core._kinematics_numba", "numba") if m in sys.modules]
+assert not loaded, loaded
+"""
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -15,9 +15,9 @@ from functools import cache, lru_cache
 
 import numpy as np
 
-from .chain_filter import StepResult
 from .chains import CHAIN_NAMES, CHAINS
 from .skeleton import JOINT_NAMES
+from .step_result import StepResult
 
 #: Every joint either chain models, in Kinect JointType order (19 joints).
 MODELLED_JOINTS: tuple[str, ...] = tuple(j for j in JOINT_NAMES if any(j in CHAINS[c].joint_names for c in CHAIN_NAMES))

@@ -23,8 +23,8 @@ from .chains import CHAIN_NAMES
 from .profiles import Profile, get_profile
 
 if TYPE_CHECKING:
-    from .chain_filter import StepResult
     from .smoother import MomentLog
+    from .step_result import StepResult
 
 # The chain filter, the merge and the smoother (and with them numba and its compiled kernels, ~1 s
 # of a process's start) are imported where they are used, not with this module: a caller starts a
@@ -88,7 +88,7 @@ def pack_results(results: list[StepResult]) -> dict:
     Why: pickling thousands of ``StepResult`` objects (seven small arrays each) costs about three
     times as much CPU as the stacked arrays, on both sides of the pipe (docs/speed.md).
     """
-    from .chain_filter import StepResult
+    from .step_result import StepResult
 
     packed: dict = {"n": len(results), "fields": {}}
     for f in dataclasses.fields(StepResult):
@@ -105,7 +105,7 @@ def pack_results(results: list[StepResult]) -> dict:
 def unpack_results(packed: dict) -> list[StepResult]:
     """The results :func:`pack_results` packed, field for field equal and of the same types (a
     stacked field's arrays are rows of one array)."""
-    from .chain_filter import StepResult
+    from .step_result import StepResult
 
     n = packed["n"]
     columns = {}

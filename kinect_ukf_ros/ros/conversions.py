@@ -53,6 +53,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.counters import COUNTER_NAMES
 from ..core.skeleton import N_JOINTS, Frame
+from ..core.step_result import StepResult
 from ..io import body_points
 from ..io.body_points import CloudLayoutError  # noqa: F401  (re-exported for the filter node)
 from ..io.markers import (  # noqa: F401  (re-exported: the convention's names, for the nodes)
@@ -471,23 +472,17 @@ def state_from_serialized(raw: bytes):
     )
 
 
-_StepResult = None  # core.chain_filter.StepResult
-
-
 def result_from_state_msg(msg, chain, profile: str = ""):
-    """StepResult (core.chain_filter) back from a chain state JointState, in Kinect v2 camera space
+    """StepResult (core.step_result) back from a chain state JointState, in Kinect v2 camera space
     whatever ``axes`` the message is in; ``time_s`` is the header stamp in seconds. Raises KeyError if
     an entry is missing."""
-    global _StepResult
-    if _StepResult is None:  # imported on first use: the driver imports this module too
-        from ..core.chain_filter import StepResult as _StepResult
     layout = _state_layout(msg.name)
     index = layout.index
     pos = np.asarray(msg.position, dtype=float)
     vel = np.asarray(msg.velocity, dtype=float)
     axes = layout.extras(pos)[0]
     joints, dofs, links, root_vel, sds, counters = layout.of_chain(chain)
-    return _StepResult(
+    return StepResult(
         chain=chain.name,
         time_s=ns_from_time_msg(msg.header.stamp) * 1e-9,
         positions_m=input_axes_from_kinect(pos[joints].reshape(-1, 3), axes),
