@@ -103,6 +103,56 @@ def test_the_merged_table_is_the_per_frame_merge_bit_for_bit(chains, case):
         assert np.isnan(table).any(axis=1).sum() == 5 + 10 + 10 + 4
 
 
+def _merge_step_by_name(lower, upper):
+    """``merge.merge_step`` as it was written before its layouts were precomputed: joint by joint,
+    by name (the definition the precomputed one must reproduce)."""
+    from kinect_ukf_ros.core.chains import CHAINS
+    from kinect_ukf_ros.core.merge import MODELLED_JOINTS
+
+    results = {c: r for c, r in (("lower", lower), ("upper", upper)) if r is not None}
+    root = np.mean([r.positions_m[0] for r in results.values()], axis=0)
+    pos = {}
+    for c, r in results.items():
+        shifted = r.positions_m + (root - r.positions_m[0])
+        for name, p in zip(CHAINS[c].joint_names, shifted):
+            pos.setdefault(name, p)
+    pos["spine_base"] = root
+    joint_names = tuple(j for j in MODELLED_JOINTS if j in pos)
+    chains = tuple(results)
+    return {
+        "joint_names": joint_names,
+        "positions_m": np.array([pos[j] for j in joint_names]),
+        "dof_names": tuple(d for c in chains for d in CHAINS[c].dof_names),
+        "link_names": tuple(k for c in chains for k in CHAINS[c].link_names),
+        "root_velocity_m_s": np.mean([r.root_velocity_m_s for r in results.values()], axis=0),
+    }
+
+
+@pytest.mark.parametrize("present", ["both", "lower", "upper"])
+def test_the_merge_of_a_frame_is_the_merge_by_joint_name_bit_for_bit(chains, present):
+    """``merge_step`` (a few numpy calls over layouts precomputed per set of chains, what the merger
+    node runs per frame) gives the same names and the same bits as merging joint by joint by name, and
+    its ``row()`` puts every value in the column of its name."""
+    from kinect_ukf_ros.core.merge import merge_step, output_columns
+
+    cols = {c: i for i, c in enumerate(output_columns())}
+    for lo, up in list(zip(chains["lower"], chains["upper"]))[::7]:
+        lo, up = (lo if present != "upper" else None), (up if present != "lower" else None)
+        merged, want = merge_step(lo, up), _merge_step_by_name(lo, up)
+        for field, value in want.items():
+            got = getattr(merged, field)
+            assert same_bits(got, value) if isinstance(value, np.ndarray) else got == value, field
+        row = merged.row()
+        for j, name in enumerate(merged.joint_names):
+            assert same_bits(row[cols[f"{name}_x"] : cols[f"{name}_x"] + 3], merged.positions_m[j])
+        for d, name in enumerate(merged.dof_names):
+            assert (row[cols[name]], row[cols[f"{name}_vel"]]) == (merged.angles_rad[d], merged.velocities_rad_s[d])
+        for k, name in enumerate(merged.link_names):
+            assert row[cols[name]] == merged.lengths_m[k]
+        filled = 1 + 3 * len(merged.joint_names) + 2 * len(merged.dof_names) + 3 + len(merged.link_names)
+        assert np.isfinite(row).sum() == filled + 3 * len(merged.chains)
+
+
 def test_packed_results_come_back_the_same(chains):
     """What the upper chain's process sends (``pack_results``) unpacks to results equal field by
     field, with the same types, and the same bytes in every array."""

@@ -62,19 +62,15 @@ class MergedStep:
 
     def row(self) -> np.ndarray:
         """Values in ``output_columns()`` order (NaN for a missing chain's columns)."""
-        cols = _column_index()
-        out = np.full(len(cols), np.nan)
+        lay = _layout(self.chains)
+        out = np.full(lay.n_columns, np.nan)
         out[0] = self.time_s
-        for j, name in enumerate(self.joint_names):
-            i = cols[f"{name}_x"]
-            out[i : i + 3] = self.positions_m[j]
-        for d, name in enumerate(self.dof_names):
-            out[cols[name]] = self.angles_rad[d]
-            out[cols[f"{name}_vel"]] = self.velocities_rad_s[d]
-        i = cols["spine_base_vx"]
-        out[i : i + 3] = self.root_velocity_m_s
-        for k, name in enumerate(self.link_names):
-            out[cols[name]] = self.lengths_m[k]
+        out[lay.position_columns] = self.positions_m.reshape(-1)
+        out[lay.angle_columns] = self.angles_rad
+        out[lay.velocity_columns] = self.velocities_rad_s
+        out[lay.root_velocity_columns] = self.root_velocity_m_s
+        out[lay.length_columns] = self.lengths_m
+        cols = _column_index()
         for c in self.chains:
             r = self.results[c]
             out[cols[f"nis_{c}"]] = r.nis
@@ -120,40 +116,91 @@ def _column_index() -> dict[str, int]:
     return {c: i for i, c in enumerate(output_columns())}
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """Where the merged values of a set of chains (both, or one) go: precomputed once per set, so a frame's
+    merge and row are a few numpy calls instead of ~100 Python operations (the merger node does one per
+    frame)."""
+
+    #: Rows of the chains' stacked joint positions (in ``chains`` order) that give ``joint_names``,
+    #: the first chain's where a joint is in two; ``root_row``: spine_base's row in the result.
+    take: np.ndarray
+    root_row: int
+    n_columns: int
+    position_columns: np.ndarray
+    angle_columns: np.ndarray
+    velocity_columns: np.ndarray
+    root_velocity_columns: np.ndarray
+    length_columns: np.ndarray
+
+
+@cache
+def _chain_names(chains: tuple[str, ...]) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """The merged joint, DOF and link names of ``chains`` (in that order)."""
+    present = {j for c in chains for j in CHAINS[c].joint_names}
+    return (
+        tuple(j for j in MODELLED_JOINTS if j in present),
+        tuple(d for c in chains for d in CHAINS[c].dof_names),
+        tuple(k for c in chains for k in CHAINS[c].link_names),
+    )
+
+
+@cache
+def _layout(chains: tuple[str, ...]) -> _Layout:
+    joint_names, dof_names, link_names = _chain_names(chains)
+    first: dict[str, int] = {}
+    offset = 0
+    for c in chains:
+        for k, name in enumerate(CHAINS[c].joint_names):
+            first.setdefault(name, offset + k)
+        offset += len(CHAINS[c].joint_names)
+    cols = _column_index()
+    return _Layout(
+        take=np.array([first[j] for j in joint_names], dtype=np.intp),
+        root_row=joint_names.index("spine_base"),
+        n_columns=len(cols),
+        position_columns=np.array([cols[f"{j}_{a}"] for j in joint_names for a in "xyz"], dtype=np.intp),
+        angle_columns=np.array([cols[d] for d in dof_names], dtype=np.intp),
+        velocity_columns=np.array([cols[f"{d}_vel"] for d in dof_names], dtype=np.intp),
+        root_velocity_columns=np.array([cols["spine_base_vx"] + i for i in range(3)], dtype=np.intp),
+        length_columns=np.array([cols[k] for k in link_names], dtype=np.intp),
+    )
+
+
 def merge_step(lower: StepResult | None, upper: StepResult | None) -> MergedStep:
     """Merge the two chains' results of one frame (either may be None, not both)."""
     results = {c: r for c, r in (("lower", lower), ("upper", upper)) if r is not None}
     if not results:
         raise ValueError("merge_step needs at least one chain's result")
     chains = tuple(results)
-    root = np.mean([r.positions_m[0] for r in results.values()], axis=0)
-    pos: dict[str, np.ndarray] = {}
-    for c, r in results.items():
-        shifted = r.positions_m + (root - r.positions_m[0])
-        for name, p in zip(CHAINS[c].joint_names, shifted):
-            pos.setdefault(name, p)
-    pos["spine_base"] = root
-    joint_names = tuple(j for j in MODELLED_JOINTS if j in pos)
+    rs = tuple(results.values())
+    joint_names, dof_names, link_names = _chain_names(chains)
+    lay = _layout(chains)
+    root = _mean([r.positions_m[0] for r in rs])
+    shifted = [r.positions_m + (root - r.positions_m[0]) for r in rs]
+    positions = (np.concatenate(shifted) if len(shifted) > 1 else shifted[0])[lay.take]
+    positions[lay.root_row] = root
     return MergedStep(
-        time_s=next(iter(results.values())).time_s,
+        time_s=rs[0].time_s,
         chains=chains,
         joint_names=joint_names,
-        positions_m=np.array([pos[j] for j in joint_names]),
-        dof_names=tuple(d for c in chains for d in CHAINS[c].dof_names),
-        angles_rad=np.concatenate([results[c].angles_rad for c in chains]),
-        velocities_rad_s=np.concatenate([results[c].velocities_rad_s for c in chains]),
-        link_names=tuple(k for c in chains for k in CHAINS[c].link_names),
-        lengths_m=np.concatenate([results[c].lengths_m for c in chains]),
-        root_velocity_m_s=np.mean([r.root_velocity_m_s for r in results.values()], axis=0),
+        positions_m=positions,
+        dof_names=dof_names,
+        angles_rad=np.concatenate([r.angles_rad for r in rs]),
+        velocities_rad_s=np.concatenate([r.velocities_rad_s for r in rs]),
+        link_names=link_names,
+        lengths_m=np.concatenate([r.lengths_m for r in rs]),
+        root_velocity_m_s=_mean([r.root_velocity_m_s for r in rs]),
         nis={c: r.nis for c, r in results.items()},
         results=results,
     )
 
 
 def _mean(arrays: list[np.ndarray]) -> np.ndarray:
-    """``np.mean(arrays, axis=0)`` with its operations, for stacks of frames: the first summed with
-    the next ones in order, then divided by their count (so the same bits as :func:`merge_step`'s
-    mean of one frame's values)."""
+    """``np.mean(arrays, axis=0)`` with its operations (the first summed with the next ones in order,
+    then divided by their count), for one frame's values and for stacks of frames alike, so that
+    :func:`merge_step` and :func:`merge_rows` give the same bits; a fifth of ``np.mean``'s time on one
+    frame's two roots."""
     total = arrays[0].copy()
     for a in arrays[1:]:
         total += a
