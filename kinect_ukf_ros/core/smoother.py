@@ -56,7 +56,8 @@ def rts_step(
     x_next_s: np.ndarray,
     P_next_s: np.ndarray,
     P_pred: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    return_gain: bool = False,
+) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One backward step of the linear RTS smoother.
 
     Parameters
@@ -72,11 +73,14 @@ def rts_step(
     P_pred : ndarray, shape (n, n), optional
         The prior ``P_k+1|k`` the forward pass used, where it is not ``F P_f F^T + Q`` (a
         repaired one); by default that product.
+    return_gain : bool
+        Also return the smoother gain ``C_k`` (n, n), from which the lag-one smoothed
+        cross-covariance follows (:func:`lag_one_covariance`).
 
     Returns
     -------
     x_s, P_s : ndarray, shapes (n,), (n, n)
-        ``x_k|N``, ``P_k|N`` (symmetrised).
+        ``x_k|N``, ``P_k|N`` (symmetrised); then ``C_k`` where ``return_gain``.
     """
     x_p = F @ x_f
     FP = F @ P_f
@@ -90,7 +94,32 @@ def rts_step(
     C = Ct.T
     x_s = x_f + C @ (x_next_s - x_p)
     P_s = P_f + C @ (P_next_s - P_pred) @ Ct
+    if return_gain:
+        return x_s, 0.5 * (P_s + P_s.T), C
     return x_s, 0.5 * (P_s + P_s.T)
+
+
+def lag_one_covariance(P_next_s: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """The lag-one smoothed cross-covariance ``P_k+1,k|N = cov(x_k+1, x_k | y_1..N) = P_k+1|N C_k^T``
+    (n, n) (Shumway and Stoffer 1982; docs/smoother.md), from ``P_k+1|N`` and the gain ``C_k`` of
+    :func:`rts_step`."""
+    return P_next_s @ C.T
+
+
+def increment_second_moment(
+    x_s: np.ndarray, P_s: np.ndarray, x_next_s: np.ndarray, P_next_s: np.ndarray, C: np.ndarray, F: np.ndarray
+) -> np.ndarray:
+    """Diagonal of ``E[e e^T | y_1..N]`` for the process noise ``e = x_k+1 - F x_k`` of one step (n,).
+
+    ``E[e e^T] = d d^T + P_k+1|N - L F^T - F L^T + F P_k|N F^T`` with ``d = x_k+1|N - F x_k|N`` and
+    ``L = P_k+1,k|N`` (:func:`lag_one_covariance`): the expectation the EM M-step for Q averages
+    (Shumway and Stoffer 1982). For a velocity state (its row of F is the identity's) it is
+    ``E[(v_k+1 - v_k)^2 | y_1..N]``.
+    """
+    L = lag_one_covariance(P_next_s, C)
+    d = x_next_s - F @ x_s
+    FP = F @ P_s
+    return d * d + np.diagonal(P_next_s) - 2.0 * np.sum(L * F, axis=1) + np.sum(FP * F, axis=1)
 
 
 def rts_smooth(x_f: np.ndarray, P_f: np.ndarray, F: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -296,6 +325,41 @@ class MomentLog:
         self._filling = self._read = None
         self._live = 0
         self._store.close()
+
+
+def smooth_increments(log: MomentLog, pairs: tuple[np.ndarray, np.ndarray], q_frame: np.ndarray):
+    """The process noise's smoothed second moments, step by step, last first: yields
+    ``(k, dt_s, m)`` for every entry ``k`` whose successor ``k + 1`` is in the same segment, with
+    ``dt_s`` the elapsed time the forward pass predicted across from k to k+1 and ``m`` (n,) the
+    diagonal of ``E[e e^T | y_1..N]``, ``e = x_k+1 - F(dt) x_k`` (:func:`increment_second_moment`).
+
+    The backward pass is :func:`smooth_moments`' (same segments, same repaired priors, same
+    arithmetic); the log is not released. ``pairs``: the model's (value, velocity) indices,
+    ``profiles.chain_value_velocity_idx(chain)`` for a chain. What the EM estimate of Q averages
+    (``evaluation/tuning.py``).
+    """
+    n = log.n
+    x_s = P_s = None
+    next_start, next_dt = True, 0.0
+    for k in range(len(log) - 1, -1, -1):
+        x_f, P_f = log.state(k), log.covariance(k)
+        if next_start:
+            x_s, P_s = x_f.copy(), P_f
+        else:
+            F = transition_matrix(n, pairs, next_dt)
+            x_k, P_k, C = rts_step(
+                x_f,
+                P_f,
+                F,
+                process_covariance(q_frame, pairs, next_dt),
+                x_s,
+                P_s,
+                log.repaired_priors.get(k + 1),
+                return_gain=True,
+            )
+            yield k, next_dt, increment_second_moment(x_k, P_k, x_s, P_s, C, F)
+            x_s, P_s = x_k, P_k
+        next_start, next_dt = log.starts_segment(k), log.dt(k)
 
 
 def smooth_moments(log: MomentLog, chain: Chain, q_frame: np.ndarray, release: bool = False):
