@@ -41,6 +41,13 @@ def test_profile_with_writes_the_variances_it_was_given():
     assert q.variances["lower"]["knee_angle"] == pytest.approx(0.5 * p.variances["lower"]["knee_angle"], rel=1e-3)
     assert q.variances["upper"] == p.variances["upper"]
     assert q_scale_from_nis(1.3) == 1.0 and q_scale_from_nis(0.25) == 0.25
+    # EM's velocity variances replace the named keys (4 significant digits), the rest stay
+    d = profile_with(p, var, 2.5, process_variance={"lower": {"knee_angular_velocity": 3.14159e-4}})
+    q = profile_from_dict("30SCS", d)
+    assert q.variances["lower"]["knee_angular_velocity"] == 3.142e-4
+    assert {k: v for k, v in q.variances["lower"].items() if k != "knee_angular_velocity"} == {
+        k: v for k, v in p.variances["lower"].items() if k != "knee_angular_velocity"
+    }
 
 
 def test_tune_recovers_a_known_noise_level():
@@ -107,3 +114,76 @@ def test_tune_command_writes_a_profiles_file_that_filter_and_evaluate_take(tmp_p
         == 2
     )
     assert "initial_posture" in capsys.readouterr().err
+
+
+def test_em_recovers_a_known_velocity_variance():
+    """A standing lower body whose knees, hips and ankles follow random accelerations (per-frame
+    velocity changes of variance 3e-4, 1e-4 and 3e-5 (rad/frame)^2, a weak spring to the posture),
+    20 s, white noise of 5 mm SD on every joint: tuned from the 2MS tables (knee and hip 0.1, 300 and
+    1000 times too loose) with the EM Q (5 passes, step 2), the knee's and the hip's velocity
+    variances come out within 15 % of the truth's realised mean squared velocity change, the ankle's
+    within a factor 2 (it converges slowest: its joints see it through the short foot link), and the
+    angle variances the EM leaves as they were."""
+    from kinect_ukf_ros.core.chains import CHAINS
+    from kinect_ukf_ros.evaluation.synthetic import random_acceleration_recording
+
+    qv = {"knee": 3e-4, "hip": 1e-4, "ankle": 3e-5}
+    rec = random_acceleration_recording(20.0, 1, qv, 0.005)
+    groups = np.array(CHAINS["lower"].dof_groups())
+    dv = np.diff(rec.truth_angles_rad["lower"], 2, axis=0)  # rad/frame per frame
+    realised = {g: float(np.mean(dv[:, groups == g] ** 2)) for g in qv}
+    start = load_profile("2MS")
+    tuned, history = tune(
+        [(rec.times_s, rec.positions_m, rec.states)], start, iterations=5, limits=load_limits(), q="em"
+    )
+    q = profile_from_dict("2MS", tuned).variances["lower"]
+    assert q["knee_angular_velocity"] == pytest.approx(realised["knee"], rel=0.15)
+    assert q["hip_angular_velocity"] == pytest.approx(realised["hip"], rel=0.15)
+    assert realised["ankle"] / 2 < q["ankle_angular_velocity"] < 2 * realised["ankle"]
+    for key in ("knee_angle", "hip_angle", "root_position", "link_length"):
+        assert q[key] == start.variances["lower"][key]
+    assert history[0]["process_samples"]["lower"]["knee_angular_velocity"] > 2 * MIN_SAMPLES
+    assert len(history) == 6
+
+
+def test_the_angle_m_step_gives_back_the_tables_tiny_angle_variance():
+    """Why the angle variances are kept: on the same recording the angle M-step returns the table's
+    own 1e-6 rad^2 (to 1 %) whatever the motion, i.e. the data do not move it."""
+    from kinect_ukf_ros.evaluation.synthetic import random_acceleration_recording
+    from kinect_ukf_ros.evaluation.tuning import recording_samples
+
+    rec = random_acceleration_recording(10.0, 2, {"knee": 3e-4, "hip": 1e-4}, 0.005)
+    p = load_profile("2MS")
+    est = estimate(recording_samples(p, rec.times_s, rec.positions_m, rec.states, load_limits(), em=True), p)
+    for key in ("knee_angle", "hip_angle"):
+        assert est["angle_variance"]["lower"][key] == pytest.approx(p.variances["lower"][key], rel=0.01)
+
+
+def test_tune_command_q_em_writes_velocity_variances_and_q_none_keeps_the_tables(tmp_path):
+    """``tune --q em`` (the default) writes EM's velocity variances into the profile (and names them in
+    the header) and leaves the angle variances as they were; ``--q none`` and ``--no-q-scale`` keep
+    the start's Q, key for key."""
+    from test_eval_real import write_kimore
+
+    from kinect_ukf_ros.cli import main
+    from kinect_ukf_ros.config import load_profiles
+
+    write_kimore(tmp_path / "rec" / "Raw", seconds=10.0)
+    paper = load_profiles()["30SCS"]
+    runs = {}
+    for name, extra in (("em", []), ("none", ["--q", "none"]), ("noscale", ["--no-q-scale"])):
+        out = tmp_path / f"{name}.yaml"
+        argv = ["tune", str(tmp_path / "rec"), "--exercise", "30SCS", "-o", str(out), "--iterations", "1"]
+        assert main(argv + extra) == 0
+        runs[name] = (out.read_text(), load_profiles(out)["30SCS"])
+    text, em = runs["em"]
+    assert "# Velocity variances by EM (per frame at 30 Hz" in text
+    assert em["lower"]["knee_angular_velocity"] != paper["lower"]["knee_angular_velocity"]
+    for chain in ("lower", "upper"):
+        assert {k: v for k, v in em[chain].items() if not k.endswith("velocity")} == {
+            k: v for k, v in paper[chain].items() if not k.endswith("velocity")
+        }
+    for name in ("none", "noscale"):
+        text, prof = runs[name]
+        assert "Velocity variances by EM" not in text
+        assert (prof["lower"], prof["upper"]) == (paper["lower"], paper["upper"])

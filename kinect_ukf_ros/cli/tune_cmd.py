@@ -48,14 +48,28 @@ def register(subparsers) -> None:
         default=None,
         help="start from this profiles file (default: config/profiles.yaml)",
     )
-    p.add_argument("--iterations", type=_jobs, default=2, metavar="N", help="estimation passes")
-    p.add_argument("--no-q-scale", action="store_true", help="tune R only, even where the NIS says Q is off")
+    p.add_argument(
+        "--iterations",
+        type=_jobs,
+        default=None,
+        metavar="N",
+        help="estimation passes (default: 5 with --q em, which moves Q step by step; 2 otherwise)",
+    )
+    p.add_argument(
+        "--q",
+        choices=("em", "nis", "none"),
+        default="em",
+        help="process noise: em = each velocity variance by EM over the RTS smoother's moments, "
+        "beside R in every pass; nis = each chain's Q scaled where its NIS per dof is outside 0.5-2; "
+        "none = the profile's Q",
+    )
+    p.add_argument("--no-q-scale", action="store_true", help="the same as --q none (tune R only)")
     p.add_argument("--jobs", type=_jobs, default=1, metavar="N", help="recordings filtered at once")
     p.set_defaults(func=run)
 
 
-def _samples_job(profile: dict, path: Path):
-    """Pool worker: one recording's samples, or a one-line error."""
+def _samples_job(profile: dict, path: Path, em: bool = False):
+    """Pool worker: one recording's samples (``em``: with the EM statistics), or a one-line error."""
     from ..core.errors import UserError
     from ..evaluation.tuning import recording_samples
     from ..io import read_recording
@@ -65,7 +79,7 @@ def _samples_job(profile: dict, path: Path):
         from ..config import load_limits
         from ..core.profiles import get_profile
 
-        return True, recording_samples(get_profile(profile), times_s, positions_m, states, limits=load_limits())
+        return True, recording_samples(get_profile(profile), times_s, positions_m, states, limits=load_limits(), em=em)
     except UserError as exc:
         return False, str(exc)
 
@@ -92,17 +106,20 @@ def run(args) -> int:
     output_file(args.output, inputs=files + ([args.profiles_file] if args.profiles_file else []))
     errors: list[str] = []
     started = time.perf_counter()
+    q = "none" if args.no_q_scale else args.q
+    iterations = args.iterations or (5 if q == "em" else 2)
+    em = q == "em"
 
     def samples_fn(profile: dict, _recs) -> Samples:
         total = Samples()
         if args.jobs <= 1:
-            outcomes = [_samples_job(profile, f) for f in files]
+            outcomes = [_samples_job(profile, f, em) for f in files]
         else:
             from concurrent.futures import ProcessPoolExecutor
             from multiprocessing import get_context
 
             with ProcessPoolExecutor(max_workers=min(args.jobs, len(files)), mp_context=get_context("spawn")) as pool:
-                outcomes = list(pool.map(_samples_job, [profile] * len(files), files))
+                outcomes = list(pool.map(_samples_job, [profile] * len(files), files, [em] * len(files)))
         for ok, value in outcomes:
             if ok:
                 total.merge(value)
@@ -118,18 +135,23 @@ def run(args) -> int:
             f"{est['nis_per_dof']['lower']:.2f}, upper {est['nis_per_dof']['upper']:.2f}",
             file=sys.stderr,
         )
+        if est["process_variance"]:
+            print(
+                "    EM velocity variances (per frame): "
+                + "; ".join(
+                    f"{chain} " + ", ".join(f"{key.removesuffix('_angular_velocity')} {v:.3g}" for key, v in d.items())
+                    for chain, d in est["process_variance"].items()
+                ),
+                file=sys.stderr,
+            )
 
-    tuned, history = tune(files, start_profile, iterations=args.iterations, samples_fn=samples_fn, progress=progress)
-    if args.no_q_scale:
-        base = start_profile.to_dict()
-        for chain in ("lower", "upper"):
-            tuned[chain] = dict(base[chain])
+    tuned, history = tune(files, start_profile, iterations=iterations, samples_fn=samples_fn, progress=progress, q=q)
     if not history[-1]["samples"]:
         raise UserError("no usable observations in " + ", ".join(map(str, args.recordings)))
     n_ok = len(files) - len(errors)
     tuned["description"] = (
         f"{start_profile.description or args.exercise}, observation noise tuned by kinect-ukf tune "
-        f"on {n_ok} recordings ({args.iterations} passes)"
+        f"on {n_ok} recordings ({iterations} passes)" + ("; velocity variances by EM" if em else "")
     )
     table = dict(table)
     table[args.exercise] = tuned
@@ -146,6 +168,22 @@ def run(args) -> int:
         + f"; inferred x{tuned['inferred_variance_scale']:g}.\n"
         f"# NIS per degree of freedom with it: lower {last['nis_per_dof']['lower']:.2f}, "
         f"upper {last['nis_per_dof']['upper']:.2f}. Method: docs/evaluation.md (Real recordings).\n"
+        + (
+            "# Velocity variances by EM (per frame at 30 Hz; the start's in brackets): "
+            + "; ".join(
+                f"{chain} "
+                + ", ".join(
+                    f"{key.removesuffix('_angular_velocity')} {tuned[chain][key]:.3g} "
+                    f"({start_profile.variances[chain][key]:.3g})"
+                    for key in tuned[chain]
+                    if key.endswith("velocity")
+                )
+                for chain in ("lower", "upper")
+            )
+            + ".\n"
+            if em
+            else ""
+        )
     )
     with atomic_open(args.output) as f:
         f.write(header + yaml.safe_dump({"profiles": table}, sort_keys=False))

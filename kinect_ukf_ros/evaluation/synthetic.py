@@ -107,3 +107,52 @@ def sinusoidal_recording(
     states[gone] = TrackingState.NOT_TRACKED
     positions[gone] = np.nan
     return SyntheticRecording(t, positions, states, truth_p, truth_a, lengths)
+
+
+def random_acceleration_recording(
+    seconds: float,
+    seed: int,
+    velocity_variance: dict,
+    noise_m: float,
+    natural_hz: float = 1.0,
+    damping: float = 0.5,
+) -> SyntheticRecording:
+    """Both chains standing at :func:`posture`, the DOFs of the named groups driven by random
+    accelerations: a known process noise for ``tune``'s EM estimate of Q.
+
+    Each DOF of group ``g`` (``chains.Chain.dof_groups``: ``hip``, ``knee``, ...) follows, per
+    frame, the constant-velocity model's own recursion ``x += v``, ``v += w - (2 pi f T)^2 (x - x0)
+    - 2 zeta (2 pi f T) v`` in rad and rad/frame, ``w ~ N(0, velocity_variance[g])``
+    ((rad/frame)^2), with a weak spring to the posture ``x0`` (``natural_hz`` f, ``damping`` zeta)
+    so it stays in its anatomical range. The per-frame velocity change, whose variance the EM
+    estimates, is the second difference of ``truth_angles_rad``. The root and the groups not named
+    stay still; white noise of ``noise_m`` SD on every coordinate of every joint, all tracked.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds / FRAME_PERIOD_S))
+    t = np.arange(n) * FRAME_PERIOD_S
+    positions = np.full((n, N_JOINTS, 3), np.nan)
+    states = np.zeros((n, N_JOINTS), dtype=np.int8)
+    truth_p, truth_a, lengths = {}, {}, {}
+    root = np.array([0.05, -0.35, 2.4])
+    wt = 2 * np.pi * natural_hz * FRAME_PERIOD_S
+    for name in CHAIN_NAMES:
+        chain = CHAINS[name]
+        x0 = posture(name)
+        sd = np.sqrt([float(velocity_variance.get(g, 0.0)) for g in chain.dof_groups()])
+        ang = np.empty((n, len(x0)))
+        x, v = x0.copy(), np.zeros(len(x0))
+        for k in range(n):
+            ang[k] = x
+            x = x + v
+            v = v + sd * rng.standard_normal(len(x0)) - wt * wt * (x - x0) - 2 * damping * wt * v
+        vel = np.gradient(ang, FRAME_PERIOD_S, axis=0)
+        L = np.array([DEFAULT_LENGTHS_M[k] for k in chain.link_names])
+        X = np.stack([chain.make_state(root, np.zeros(3), a, w, L) for a, w in zip(ang, vel)])
+        p = forward_kinematics(chain, X, chain_directions(name))
+        truth_p[name], truth_a[name], lengths[name] = p, ang, L
+        positions[:, chain.joint_indices] = p
+        states[:, chain.joint_indices] = TrackingState.TRACKED
+    modelled = states > 0
+    positions[modelled] += rng.normal(0.0, noise_m, (int(modelled.sum()), 3))
+    return SyntheticRecording(t, positions, states, truth_p, truth_a, lengths)
