@@ -160,9 +160,10 @@ def test_the_angle_m_step_gives_back_the_tables_tiny_angle_variance():
 
 
 def test_tune_command_q_em_writes_velocity_variances_and_q_none_keeps_the_tables(tmp_path):
-    """``tune --q em`` (the default) writes EM's velocity variances into the profile (and names them in
-    the header) and leaves the angle variances as they were; ``--q none`` and ``--no-q-scale`` keep
-    the start's Q, key for key."""
+    """``tune --q em`` writes EM's velocity variances into the profile (and names them in
+    the header) and leaves the angle variances as they were; ``--r keep`` beside it leaves R as it
+    was; ``--q none`` and ``--no-q-scale`` keep the start's Q, key for key; ``--q none --r keep``
+    (nothing to tune) is a user error."""
     from test_eval_real import write_kimore
 
     from kinect_ukf_ros.cli import main
@@ -171,7 +172,12 @@ def test_tune_command_q_em_writes_velocity_variances_and_q_none_keeps_the_tables
     write_kimore(tmp_path / "rec" / "Raw", seconds=10.0)
     paper = load_profiles()["30SCS"]
     runs = {}
-    for name, extra in (("em", []), ("none", ["--q", "none"]), ("noscale", ["--no-q-scale"])):
+    for name, extra in (
+        ("em", ["--q", "em"]),
+        ("keep", ["--q", "em", "--r", "keep"]),
+        ("none", ["--q", "none"]),
+        ("noscale", ["--no-q-scale"]),
+    ):
         out = tmp_path / f"{name}.yaml"
         argv = ["tune", str(tmp_path / "rec"), "--exercise", "30SCS", "-o", str(out), "--iterations", "1"]
         assert main(argv + extra) == 0
@@ -187,3 +193,11 @@ def test_tune_command_q_em_writes_velocity_variances_and_q_none_keeps_the_tables
         text, prof = runs[name]
         assert "Velocity variances by EM" not in text
         assert (prof["lower"], prof["upper"]) == (paper["lower"], paper["upper"])
+    text, keep = runs["keep"]
+    assert "observation noise kept as it was (--r keep)" in text
+    for key in ("observation_variance_m2", "joint_variance_scale", "inferred_variance_scale"):
+        assert keep[key] == paper[key]
+    assert keep["lower"]["knee_angular_velocity"] != paper["lower"]["knee_angular_velocity"]
+    argv = ["tune", str(tmp_path / "rec"), "--exercise", "30SCS", "-o", str(tmp_path / "x.yaml")]
+    assert main(argv + ["--q", "none", "--r", "keep"]) == 2
+    assert not (tmp_path / "x.yaml").exists()

@@ -1,14 +1,18 @@
-"""``kinect-ukf tune``: learn a site's observation noise from its own recordings and write a profiles file.
+"""``kinect-ukf tune``: learn a site's observation and process noise from its own recordings; write a profiles file.
 
 Examples
 --------
 ::
 
     kinect-ukf tune recordings/ --exercise 30SCS -o site_profile.yaml --jobs 2
+    kinect-ukf tune recordings/ --exercise 30SCS --q em --r keep -o site_q.yaml --jobs 2   # Q alone
     kinect-ukf filter new.csv --exercise 30SCS --profiles-file site_profile.yaml -o new_filtered.csv
 
-The method (Desroziers' consistency relations, iterated) is in ``evaluation/tuning.py`` and
-docs/evaluation.md. The file written is a complete profiles file: every profile of the one it
+The methods (R: Desroziers' consistency relations, iterated; Q: a NIS scale per chain, or each
+velocity variance by EM over the RTS smoother's moments) are in ``evaluation/tuning.py`` and
+docs/evaluation.md. ``--q nis`` is the default: R tuned with EM's Q beside it reached a fixed
+point that was further from Vicon and from the held-out raw joints than the paper's profile
+(docs/evaluation.md, "Q by EM"). The file written is a complete profiles file: every profile of the one it
 started from, the tuned one under the exercise's name (replacing the paper's), so ``filter``,
 ``evaluate``, the nodes (``profiles_file`` parameter) and ``launch`` (through a node parameter
 file setting ``profiles_file``) take it as they take config/profiles.yaml.
@@ -53,17 +57,24 @@ def register(subparsers) -> None:
         type=_jobs,
         default=None,
         metavar="N",
-        help="estimation passes (default: 5 with --q em, which moves Q step by step; 2 otherwise)",
+        help="estimation passes (default: 10 with --q em, which moves Q step by step; 2 otherwise)",
     )
     p.add_argument(
         "--q",
         choices=("em", "nis", "none"),
-        default="em",
+        default="nis",
         help="process noise: em = each velocity variance by EM over the RTS smoother's moments, "
         "beside R in every pass; nis = each chain's Q scaled where its NIS per dof is outside 0.5-2; "
         "none = the profile's Q",
     )
     p.add_argument("--no-q-scale", action="store_true", help="the same as --q none (tune R only)")
+    p.add_argument(
+        "--r",
+        choices=("desroziers", "keep"),
+        default="desroziers",
+        help="observation noise: desroziers = per kind of joint from the innovations, in every pass; "
+        "keep = the start profile's (with --q em: Q alone)",
+    )
     p.add_argument("--jobs", type=_jobs, default=1, metavar="N", help="recordings filtered at once")
     p.set_defaults(func=run)
 
@@ -107,7 +118,7 @@ def run(args) -> int:
     errors: list[str] = []
     started = time.perf_counter()
     q = "none" if args.no_q_scale else args.q
-    iterations = args.iterations or (5 if q == "em" else 2)
+    iterations = args.iterations or (10 if q == "em" else 2)
     em = q == "em"
 
     def samples_fn(profile: dict, _recs) -> Samples:
@@ -145,13 +156,22 @@ def run(args) -> int:
                 file=sys.stderr,
             )
 
-    tuned, history = tune(files, start_profile, iterations=iterations, samples_fn=samples_fn, progress=progress, q=q)
+    tune_r = args.r == "desroziers"
+    if q == "none" and not tune_r:
+        raise UserError("--q none with --r keep would tune nothing")
+    tuned, history = tune(
+        files, start_profile, iterations=iterations, samples_fn=samples_fn, progress=progress, q=q, tune_r=tune_r
+    )
     if not history[-1]["samples"]:
         raise UserError("no usable observations in " + ", ".join(map(str, args.recordings)))
     n_ok = len(files) - len(errors)
+    what = (
+        " and ".join((["observation noise"] if tune_r else []) + (["velocity variances (EM)"] if em else []))
+        or "observation noise"
+    )
     tuned["description"] = (
-        f"{start_profile.description or args.exercise}, observation noise tuned by kinect-ukf tune "
-        f"on {n_ok} recordings ({iterations} passes)" + ("; velocity variances by EM" if em else "")
+        f"{start_profile.description or args.exercise}, {what} tuned by kinect-ukf tune "
+        f"on {n_ok} recordings ({iterations} passes)"
     )
     table = dict(table)
     table[args.exercise] = tuned
@@ -160,13 +180,17 @@ def run(args) -> int:
     header = (
         f"# Written by kinect-ukf tune --exercise {args.exercise} from {n_ok} recordings "
         f"({', '.join(map(str, args.recordings))}).\n"
-        f"# Profile {args.exercise}: tracked observation SD per kind (mm): "
-        + ", ".join(
-            f"{k} {1000 * (tuned['observation_variance_m2'] * s) ** 0.5:.1f}"
-            for k, s in sorted(tuned["joint_variance_scale"].items())
+        + (
+            f"# Profile {args.exercise}: tracked observation SD per kind (mm): "
+            + ", ".join(
+                f"{k} {1000 * (tuned['observation_variance_m2'] * s) ** 0.5:.1f}"
+                for k, s in sorted(tuned["joint_variance_scale"].items())
+            )
+            + f"; inferred x{tuned['inferred_variance_scale']:g}.\n"
+            if tune_r
+            else f"# Profile {args.exercise}: observation noise kept as it was (--r keep).\n"
         )
-        + f"; inferred x{tuned['inferred_variance_scale']:g}.\n"
-        f"# NIS per degree of freedom with it: lower {last['nis_per_dof']['lower']:.2f}, "
+        + f"# NIS per degree of freedom with it: lower {last['nis_per_dof']['lower']:.2f}, "
         f"upper {last['nis_per_dof']['upper']:.2f}. Method: docs/evaluation.md (Real recordings).\n"
         + (
             "# Velocity variances by EM (per frame at 30 Hz; the start's in brackets): "

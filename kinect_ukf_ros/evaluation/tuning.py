@@ -304,8 +304,8 @@ def estimate(samples: Samples, profile: Profile) -> dict:
 
 def profile_with(
     profile: Profile,
-    variance_m2: dict,
-    inferred_scale: float,
+    variance_m2: dict | None,
+    inferred_scale: float | None,
     q_scale: dict | None = None,
     name: str | None = None,
     description: str | None = None,
@@ -315,12 +315,14 @@ def profile_with(
     ``observation_variance_m2`` and every kind's ratio to it in ``joint_variance_scale``), the inferred
     scale, the process variances ``process_variance {chain: {key: value}}`` in place of the
     profile's (table units; keys not named keep theirs), and each chain's process variances times
-    ``q_scale[chain]``."""
+    ``q_scale[chain]``. ``variance_m2`` and ``inferred_scale`` None: the profile's R as it is."""
     d = copy.deepcopy(profile.to_dict())
-    base = float(np.median(list(variance_m2.values())))
-    d["observation_variance_m2"] = float(f"{base:.4g}")
-    d["joint_variance_scale"] = {k: float(f"{v / base:.4g}") for k, v in sorted(variance_m2.items())}
-    d["inferred_variance_scale"] = float(f"{inferred_scale:.4g}")
+    if variance_m2 is not None:
+        base = float(np.median(list(variance_m2.values())))
+        d["observation_variance_m2"] = float(f"{base:.4g}")
+        d["joint_variance_scale"] = {k: float(f"{v / base:.4g}") for k, v in sorted(variance_m2.items())}
+    if inferred_scale is not None:
+        d["inferred_variance_scale"] = float(f"{inferred_scale:.4g}")
     for chain, values in (process_variance or {}).items():
         d[chain].update({k: float(f"{v:.4g}") for k, v in values.items()})
     for chain, s in (q_scale or {}).items():
@@ -358,6 +360,7 @@ def tune(
     progress=None,
     q: str = "nis",
     em_step: float = 2.0,
+    tune_r: bool = True,
 ) -> tuple[dict, list[dict]]:
     """Iterate the estimates over the recordings.
 
@@ -382,6 +385,9 @@ def tune(
         about 30 % of the distance in log q per pass from the paper's tables (a known-noise
         simulation: docs/evaluation.md); 2 closes about 60 %, and is stable while a pass
         closes any part of it.
+    tune_r : bool
+        Estimate R (Desroziers) in every pass; False keeps the start's R (with ``q="em"``: Q
+        alone, against the start's R).
 
     Returns
     -------
@@ -414,8 +420,8 @@ def tune(
             dict(
                 profile_with(
                     current,
-                    est["variance_m2"],
-                    est["inferred_variance_scale"],
+                    est["variance_m2"] if tune_r else None,
+                    est["inferred_variance_scale"] if tune_r else None,
                     process_variance=over_relaxed(current, est["process_variance"], em_step) if q == "em" else None,
                 ),
                 name=start.name,
@@ -433,8 +439,10 @@ def tune(
         {
             k: current.observation_variance_m2 * float(current.joint_variance_scale.get(k, 1.0))
             for k in est["variance_m2"]
-        },
-        current.inferred_variance_scale,
+        }
+        if tune_r
+        else None,
+        current.inferred_variance_scale if tune_r else None,
         q_scale={c: s for c, s in scale.items() if s != 1.0},
     )
     return tuned, history
