@@ -89,8 +89,11 @@ def _samples_job(profile: dict, path: Path, em: bool = False):
         times_s, positions_m, states = read_recording(path).main_participant()
         from ..config import load_limits
         from ..core.profiles import get_profile
+        from ..io.moment_file import file_moment_log
 
-        return True, recording_samples(get_profile(profile), times_s, positions_m, states, limits=load_limits(), em=em)
+        return True, recording_samples(
+            get_profile(profile), times_s, positions_m, states, load_limits(), em=em, moment_log=file_moment_log
+        )
     except UserError as exc:
         return False, str(exc)
 

@@ -168,6 +168,7 @@ def chain_samples(
     limits: dict | None = None,
     skip_s: float = SKIP_S,
     em: bool = False,
+    moment_log=None,
 ) -> Samples:
     """Run one chain over a recording and collect its Desroziers products (module docstring),
     and with ``em`` the EM statistics of its smoothed moments (:func:`process_noise_statistics`).
@@ -183,8 +184,20 @@ def chain_samples(
         As :class:`ChainFilter` (``config.load_limits()``: the ranges the filter applies; None: none).
     em : bool
         Also the EM statistics (the forward pass keeps its moments and is smoothed once).
+    moment_log : callable, optional
+        Makes the moment log, as :class:`ChainFilter`'s (the shell passes one on a file,
+        ``io.moment_file.file_moment_log``, so a long recording's moments are not held in memory).
     """
-    f = ChainFilter(chain, profile, limits=limits, record_moments=em)
+    f = ChainFilter(chain, profile, limits=limits, record_moments=em, moment_log=moment_log)
+    try:
+        return _chain_samples(f, times_s, positions_m, states, skip_s, em)
+    finally:
+        f.close_moments()
+
+
+def _chain_samples(f: ChainFilter, times_s, positions_m, states, skip_s: float, em: bool) -> Samples:
+    """:func:`chain_samples`' loop over the frames with the filter ``f`` it made."""
+    chain = f.chain.name
     ch = f.chain
     pos_idx = np.concatenate([np.arange(3), ch.angle_idx])
     vel_idx = np.concatenate([np.arange(3, 6), ch.vel_idx])
@@ -230,19 +243,21 @@ def chain_samples(
         out.nis[chain] += r.nis
         out.dof[chain] += 3 * r.n_observed
     if em and f.moments is not None:
-        stats = process_noise_statistics(f.moments, ch, profile.process_variance(ch), result_times, skip_s)
+        stats = process_noise_statistics(f.moments, ch, f.profile.process_variance(ch), result_times, skip_s)
         out.velocity_sum, out.velocity_n, out.angle_sum, out.angle_n = stats
-        f.close_moments()
     return out
 
 
 def recording_samples(
-    profile: Profile, times_s, positions_m, states, limits: dict | None = None, em: bool = False
+    profile: Profile, times_s, positions_m, states, limits: dict | None = None, em: bool = False, moment_log=None
 ) -> Samples:
-    """Both chains' samples of one recording (``em``: with the EM statistics)."""
+    """Both chains' samples of one recording (``em``: with the EM statistics; ``moment_log`` as
+    :func:`chain_samples`)."""
     out = Samples()
     for chain in CHAIN_NAMES:
-        out.merge(chain_samples(chain, profile, times_s, positions_m, states, limits=limits, em=em))
+        out.merge(
+            chain_samples(chain, profile, times_s, positions_m, states, limits=limits, em=em, moment_log=moment_log)
+        )
     return out
 
 
