@@ -119,8 +119,8 @@ def test_tune_command_writes_a_profiles_file_that_filter_and_evaluate_take(tmp_p
 def test_em_recovers_a_known_velocity_variance():
     """A standing lower body whose knees, hips and ankles follow random accelerations (per-frame
     velocity changes of variance 3e-4, 1e-4 and 3e-5 (rad/frame)^2, a weak spring to the posture),
-    20 s, white noise of 5 mm SD on every joint: tuned from the 2MS tables (knee and hip 0.1, 300 and
-    1000 times too loose) with the EM Q (5 passes, step 2), the knee's and the hip's velocity
+    20 s, white noise of 5 mm SD on every joint: tuned from the 2MS tables (knee and hip 0.1, about 270
+    and 800 times too loose) with the EM Q (5 passes, step 2), the knee's and the hip's velocity
     variances come out within 15 % of the truth's realised mean squared velocity change, the ankle's
     within a factor 2 (it converges slowest: its joints see it through the short foot link), and the
     angle variances the EM leaves as they were."""
