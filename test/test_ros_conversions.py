@@ -584,3 +584,31 @@ loaded = [m for m in ("kinect_ukf_ros.core.chain_filter", "kinect_ukf_ros.core._
 assert not loaded, loaded
 """
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_serialized_cloud_is_the_message_on_the_wire():
+    """serialized_points_from_frame (what the driver publishes) deserializes, in rclpy, to
+    points_msg_from_frame's message, from as many bytes as serialize_message writes (rclpy leaves its
+    padding bytes unwritten, so the bytes themselves differ there): no body, one, several, with slots, and
+    frame_ids of every length modulo the CDR alignment; and the filters' reader reads the frame back."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from kinect_ukf_ros.io.body_points import POINT_DTYPE, frame_from_points_dtype
+    from kinect_ukf_ros.ros import cdr
+    from kinect_ukf_ros.ros import conversions as conv
+
+    for k in range(12):
+        n_bodies = k % 4
+        frame = make_frame(seed=k, n_bodies=n_bodies)
+        slots = list(range(5, 5 - n_bodies, -1)) if k % 2 else None
+        args = (frame, conv.time_msg_from_ns(1_700_000_000_123_456_789 + k), "f" * (k % 9), slots)
+        raw, msg = conv.serialized_points_from_frame(*args), conv.points_msg_from_frame(*args)
+        assert deserialize_message(raw, PointCloud2) == msg
+        assert len(raw) == len(serialize_message(msg))
+        fields = cdr.cloud_fields(raw)
+        back = frame_from_points_dtype(POINT_DTYPE, fields["data"], fields["width"], conv.time_msg_from_ns(0), "")
+        sent = {b.tracking_id: b for b in frame.bodies}
+        assert sorted(b.tracking_id for b in back.frame.bodies) == sorted(sent)
+        for b in back.frame.bodies:
+            np.testing.assert_array_equal(b.positions_m, sent[b.tracking_id].positions_m)

@@ -217,3 +217,43 @@ def joint_state_bytes(sec: int, nanosec: int, frame_id: str, names: bytes, posit
     _pad(out, 4)
     out += _U32.pack(0)  # effort
     return bytes(out)
+
+
+def cloud_layout_run(fields, point_step: int) -> bytes:
+    """The serialized run of a PointCloud2 from its ``fields`` (``(name, offset, datatype)`` triples, each
+    with count 1) through ``point_step`` and ``row_step``'s place, little-endian (``is_bigendian`` false):
+    built once per layout and handed to :func:`cloud_bytes` for every cloud of it."""
+    out = bytearray(4)  # counted as if after the encapsulation header: the run starts aligned
+    out += _U32.pack(len(fields))
+    for name, offset, datatype in fields:
+        b = name.encode("utf-8") + b"\0"
+        _pad(out, 4)
+        out += _U32.pack(len(b)) + b
+        _pad(out, 4)
+        out += _U32.pack(offset) + bytes((datatype,))
+        _pad(out, 4)
+        out += _U32.pack(1)
+    out += b"\0"  # is_bigendian
+    _pad(out, 4)
+    out += _U32.pack(point_step)
+    return bytes(out[4:])
+
+
+def cloud_bytes(
+    sec: int, nanosec: int, frame_id: str, width: int, layout: bytes, point_step: int, data: bytes
+) -> bytes:
+    """A sensor_msgs/PointCloud2 of one row of ``width`` points serialized as rclpy would (little-endian
+    CDR; padding written as zeros): header stamp ``sec``/``nanosec`` and ``frame_id``, height 1, the
+    layout of :func:`cloud_layout_run`, row_step ``width * point_step``, the points' bytes ``data`` and
+    is_dense true. For a publisher's ``publish(bytes)``."""
+    fid = frame_id.encode("utf-8") + b"\0"
+    out = bytearray(CDR_LE + b"\0\0")
+    out += _STAMP.pack(sec, nanosec, len(fid))
+    out += fid
+    _pad(out, 4)
+    out += _U32X2.pack(1, width)
+    out += layout
+    out += _U32X2.pack(width * point_step, len(data))
+    out += data
+    out += b"\x01"  # is_dense
+    return bytes(out)

@@ -199,6 +199,20 @@ def points_msg_from_frame(
     )
 
 
+_POINTS_LAYOUT = cdr.cloud_layout_run(body_points.FIELDS, body_points.POINT_STEP)
+
+
+def serialized_points_from_frame(
+    frame: Frame, stamp: Time, frame_id: str = DEFAULT_FRAME_ID, body_indices: list[int] | None = None
+) -> bytes:
+    """:func:`points_msg_from_frame` serialized, the same bytes (what the driver publishes: rclpy then
+    converts and serializes no Python message, and the twelve fields are serialized once)."""
+    points = body_points.points_from_frame(frame, body_indices)
+    return cdr.cloud_bytes(
+        stamp.sec, stamp.nanosec, frame_id, int(points.size), _POINTS_LAYOUT, body_points.POINT_STEP, points.tobytes()
+    )
+
+
 def frame_from_points(msg: PointCloud2, origin_ns: int = 0) -> DecodedFrame:
     """Decode a skeleton PointCloud2 into a Frame (:func:`kinect_ukf_ros.io.body_points.frame_from_cloud`).
     Raises CloudLayoutError for a cloud that is not a skeleton frame."""

@@ -225,7 +225,7 @@ class DriverNode(Node):
         stamp = conv.time_msg_from_ns(stamp_ns)
         frame_id = self.get_parameter("frame_id").value
         if self.pub_points.get_subscription_count() > 0:
-            self.pub_points.publish(conv.points_msg_from_frame(frame, stamp, frame_id, body_indices))
+            self.pub_points.publish(conv.serialized_points_from_frame(frame, stamp, frame_id, body_indices))
             self.published["points"] += 1
         if self.get_parameter("publish_markers").value == "always" or self.pub.get_subscription_count() > 0:
             self.pub.publish(conv.markers_from_frame(frame, stamp, frame_id, body_indices))
