@@ -1,4 +1,4 @@
-"""Reading the graph's two per-frame input messages from their serialized bytes (no rclpy import).
+"""The graph's per-frame messages as serialized bytes (no rclpy import): read, and written.
 
 A filter takes ``kinect/body_points`` (sensor_msgs/PointCloud2) and the merger the chains' states
 (sensor_msgs/JointState) as serialized messages (``raw=True`` subscriptions) and reads only what they use,
@@ -12,6 +12,10 @@ length counting its NUL, the bytes and the NUL; a sequence a uint32 count and it
 little-endian CDR (encapsulation ``00 01``, what Fast DDS and Cyclone DDS write on x86 and ARM) is read
 here: :func:`cloud_fields` and :func:`state_fields` return None for anything else, and the caller then
 deserializes the message the usual way (rclpy), so no message is ever read differently.
+
+Written: the driver's cloud (:func:`cloud_bytes`) and the filters' and merger's JointStates
+(:func:`joint_state_bytes`), published as bytes (``Publisher.publish(bytes)``), so rclpy converts and
+serializes no Python message; the parts that repeat (the cloud's fields, the names) are serialized once.
 """
 
 from __future__ import annotations
