@@ -76,10 +76,10 @@ from . import drops, graph, stamps
 from . import param_checks as pc
 from . import profile_params as pp
 from .node_util import (
-    FRAME_QOS,
     LATCHED_QOS,
     SENSOR_QOS,
     SERVICE_QOS,
+    STATE_QOS,
     StartupError,
     declare,
     declare_drop_log_period,
@@ -282,7 +282,7 @@ class FilterNode(Node):
     def _connect(self) -> None:
         """Publishers, the input subscription, the reset service and the status timer."""
         self.pub_state = self.create_publisher(
-            JointState, graph.CHAIN_STATE_TOPIC.format(chain=self.chain.name), FRAME_QOS
+            JointState, graph.CHAIN_STATE_TOPIC.format(chain=self.chain.name), STATE_QOS
         )
         self.pub_status = self.create_publisher(
             DiagnosticStatus, graph.CHAIN_STATUS_TOPIC.format(chain=self.chain.name), LATCHED_QOS

@@ -71,6 +71,7 @@ from .node_util import (
     FRAME_QOS,
     LATCHED_QOS,
     SERVICE_QOS,
+    STATE_QOS,
     declare,
     declare_drop_log_period,
     refusal,
@@ -231,7 +232,7 @@ class MergerNode(Node):
                 JointState,
                 graph.CHAIN_STATE_TOPIC.format(chain=c),
                 with_message_info(lambda msg, info, c=c: self._on_state(c, msg, info)),
-                FRAME_QOS,
+                STATE_QOS,
                 raw=True,
             )
             self.create_subscription(

@@ -27,6 +27,16 @@ FRAME_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+#: The chains' states (kinect_ukf/<chain>/state, filter -> merger): as FRAME_QOS but 1000 deep. A filter
+#: releases its calibration window (1 s of input) at once: 30 states at 30 Hz, 300 in a replay at 10x, which
+#: overflowed 200 before the merger took the first one (lost uncounted: before the first state taken, a loss
+#: looks like a late join). 1000 holds 3 s of input at 10x.
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
 #: The input skeleton stream: sensor data QoS (best effort, REP-2003), which matches reliable and
 #: best-effort publishers alike; as deep as FRAME_QOS, so a loaded machine or a bag played fast loses no
 #: frame to the queue (30 deep lost 9 of 154 frames at 2x under load 21). After a burst the filter then works
