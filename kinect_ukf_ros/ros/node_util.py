@@ -19,8 +19,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from . import param_checks
 from .param_checks import Spec
 
-#: Per-frame topics: reliable, deep enough for a calibration burst (a chain releases its whole
-#: calibration window at once) and for a slow subscriber to catch up.
+#: Per-frame topics: reliable, deep enough for a calibration burst at up to 6x real time (a chain releases its
+#: whole calibration window, 1 s of input, at once) and for a slow subscriber to catch up; the chain states,
+#: which every frame must cross, are deeper (STATE_QOS).
 FRAME_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=200,
