@@ -327,39 +327,46 @@ class MomentLog:
         self._store.close()
 
 
+def _backward(log: MomentLog, pairs: tuple[np.ndarray, np.ndarray], q_frame: np.ndarray, release: bool):
+    """The RTS backward pass over ``log``, last entry first: yields ``(k, x_k|N, P_k|N, step)``, ``step``
+    None where ``k`` is a segment's last entry (its filtered moments), else ``(dt_s, F, C_k, x_k+1|N,
+    P_k+1|N)`` of the step from k+1 back to k. ``release`` as in :func:`smooth_moments`."""
+    n = log.n
+    x_s = P_s = None
+    next_start, next_dt = True, 0.0  # entry k+1's segment flag and dt (read before its block is freed)
+    for k in range(len(log) - 1, -1, -1):
+        x_f, P_f = log.state(k), log.covariance(k)
+        if next_start:
+            x_k, P_k, step = x_f.copy(), P_f, None
+        else:
+            repaired = log.repaired_priors.pop(k + 1, None) if release else log.repaired_priors.get(k + 1)
+            F = transition_matrix(n, pairs, next_dt)
+            x_k, P_k, C = rts_step(
+                x_f, P_f, F, process_covariance(q_frame, pairs, next_dt), x_s, P_s, repaired, return_gain=True
+            )
+            step = (next_dt, F, C, x_s, P_s)
+        next_start, next_dt = log.starts_segment(k), log.dt(k)
+        if release:
+            log.release_from(k)
+        yield k, x_k, P_k, step
+        x_s, P_s = x_k, P_k
+
+
 def smooth_increments(log: MomentLog, pairs: tuple[np.ndarray, np.ndarray], q_frame: np.ndarray):
     """The process noise's smoothed second moments, step by step, last first: yields
     ``(k, dt_s, m)`` for every entry ``k`` whose successor ``k + 1`` is in the same segment, with
     ``dt_s`` the elapsed time the forward pass predicted across from k to k+1 and ``m`` (n,) the
     diagonal of ``E[e e^T | y_1..N]``, ``e = x_k+1 - F(dt) x_k`` (:func:`increment_second_moment`).
 
-    The backward pass is :func:`smooth_moments`' (same segments, same repaired priors, same
-    arithmetic); the log is not released. ``pairs``: the model's (value, velocity) indices,
-    ``profiles.chain_value_velocity_idx(chain)`` for a chain. What the EM estimate of Q averages
-    (``evaluation/tuning.py``).
+    The backward pass is :func:`smooth_moments`' (:func:`_backward`: same segments, same repaired
+    priors, same arithmetic); the log is not released. ``pairs``: the model's (value, velocity)
+    indices, ``profiles.chain_value_velocity_idx(chain)`` for a chain. What the EM estimate of Q
+    averages (``evaluation/tuning.py``).
     """
-    n = log.n
-    x_s = P_s = None
-    next_start, next_dt = True, 0.0
-    for k in range(len(log) - 1, -1, -1):
-        x_f, P_f = log.state(k), log.covariance(k)
-        if next_start:
-            x_s, P_s = x_f.copy(), P_f
-        else:
-            F = transition_matrix(n, pairs, next_dt)
-            x_k, P_k, C = rts_step(
-                x_f,
-                P_f,
-                F,
-                process_covariance(q_frame, pairs, next_dt),
-                x_s,
-                P_s,
-                log.repaired_priors.get(k + 1),
-                return_gain=True,
-            )
-            yield k, next_dt, increment_second_moment(x_k, P_k, x_s, P_s, C, F)
-            x_s, P_s = x_k, P_k
-        next_start, next_dt = log.starts_segment(k), log.dt(k)
+    for k, x_k, P_k, step in _backward(log, pairs, q_frame, release=False):
+        if step is not None:
+            dt, F, C, x_next, P_next = step
+            yield k, dt, increment_second_moment(x_k, P_k, x_next, P_next, C, F)
 
 
 def smooth_moments(log: MomentLog, chain: Chain, q_frame: np.ndarray, release: bool = False):
@@ -374,28 +381,7 @@ def smooth_moments(log: MomentLog, chain: Chain, q_frame: np.ndarray, release: b
     Segments (see :class:`MomentLog`) are smoothed independently; each one's last frame is
     its filtered moments. Only one frame's smoothed moments are held at a time.
     """
-    n = log.n
-    pairs = chain_value_velocity_idx(chain)
-    x_s = P_s = None
-    next_start, next_dt = True, 0.0  # entry k+1's segment flag and dt (read before its block is freed)
-    for k in range(len(log) - 1, -1, -1):
-        x_f, P_f = log.state(k), log.covariance(k)
-        if next_start:
-            x_s, P_s = x_f.copy(), P_f
-        else:
-            repaired = log.repaired_priors.pop(k + 1, None) if release else log.repaired_priors.get(k + 1)
-            x_s, P_s = rts_step(
-                x_f,
-                P_f,
-                transition_matrix(n, pairs, next_dt),
-                process_covariance(q_frame, pairs, next_dt),
-                x_s,
-                P_s,
-                repaired,
-            )
-        next_start, next_dt = log.starts_segment(k), log.dt(k)
-        if release:
-            log.release_from(k)
+    for k, x_s, P_s, _ in _backward(log, chain_value_velocity_idx(chain), q_frame, release):
         yield k, x_s, P_s
 
 
