@@ -118,10 +118,13 @@ def _column_index() -> dict[str, int]:
 
 @dataclass(frozen=True)
 class _Layout:
-    """Where the merged values of a set of chains (both, or one) go: precomputed once per set, so a frame's
-    merge and row are a few numpy calls instead of ~100 Python operations (the merger node does one per
-    frame)."""
+    """The merged names of a set of chains (both, or one) and where their values go: computed once per set,
+    so a frame's merge and row are a few numpy calls instead of ~100 Python operations (the merger node
+    does one per frame)."""
 
+    joint_names: tuple[str, ...]
+    dof_names: tuple[str, ...]
+    link_names: tuple[str, ...]
     #: Rows of the chains' stacked joint positions (in ``chains`` order) that give ``joint_names``,
     #: the first chain's where a joint is in two; ``root_row``: spine_base's row in the result.
     take: np.ndarray
@@ -135,27 +138,21 @@ class _Layout:
 
 
 @cache
-def _chain_names(chains: tuple[str, ...]) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
-    """The merged joint, DOF and link names of ``chains`` (in that order)."""
-    present = {j for c in chains for j in CHAINS[c].joint_names}
-    return (
-        tuple(j for j in MODELLED_JOINTS if j in present),
-        tuple(d for c in chains for d in CHAINS[c].dof_names),
-        tuple(k for c in chains for k in CHAINS[c].link_names),
-    )
-
-
-@cache
 def _layout(chains: tuple[str, ...]) -> _Layout:
-    joint_names, dof_names, link_names = _chain_names(chains)
     first: dict[str, int] = {}
     offset = 0
     for c in chains:
         for k, name in enumerate(CHAINS[c].joint_names):
             first.setdefault(name, offset + k)
         offset += len(CHAINS[c].joint_names)
+    joint_names = tuple(j for j in MODELLED_JOINTS if j in first)
+    dof_names = tuple(d for c in chains for d in CHAINS[c].dof_names)
+    link_names = tuple(k for c in chains for k in CHAINS[c].link_names)
     cols = _column_index()
     return _Layout(
+        joint_names=joint_names,
+        dof_names=dof_names,
+        link_names=link_names,
         take=np.array([first[j] for j in joint_names], dtype=np.intp),
         root_row=joint_names.index("spine_base"),
         n_columns=len(cols),
@@ -174,7 +171,6 @@ def merge_step(lower: StepResult | None, upper: StepResult | None) -> MergedStep
         raise ValueError("merge_step needs at least one chain's result")
     chains = tuple(results)
     rs = tuple(results.values())
-    joint_names, dof_names, link_names = _chain_names(chains)
     lay = _layout(chains)
     root = _mean([r.positions_m[0] for r in rs])
     shifted = [r.positions_m + (root - r.positions_m[0]) for r in rs]
@@ -183,12 +179,12 @@ def merge_step(lower: StepResult | None, upper: StepResult | None) -> MergedStep
     return MergedStep(
         time_s=rs[0].time_s,
         chains=chains,
-        joint_names=joint_names,
+        joint_names=lay.joint_names,
         positions_m=positions,
-        dof_names=dof_names,
+        dof_names=lay.dof_names,
         angles_rad=np.concatenate([r.angles_rad for r in rs]),
         velocities_rad_s=np.concatenate([r.velocities_rad_s for r in rs]),
-        link_names=link_names,
+        link_names=lay.link_names,
         lengths_m=np.concatenate([r.lengths_m for r in rs]),
         root_velocity_m_s=_mean([r.root_velocity_m_s for r in rs]),
         nis={c: r.nis for c, r in results.items()},
