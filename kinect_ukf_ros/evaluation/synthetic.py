@@ -61,6 +61,19 @@ def posture(chain_name: str, seated: bool = False) -> np.ndarray:
     return a
 
 
+def _chain_truth(name: str, root, ang: np.ndarray, vel: np.ndarray, positions: np.ndarray, states: np.ndarray):
+    """Chain ``name`` standing on ``root`` with the default link lengths and the angles ``ang`` (n, n_dof)
+    and rates ``vel``: its true joint positions, written into ``positions`` (tracked in ``states``), and
+    ``(positions of its joints, ang, lengths)`` for the truth."""
+    chain = CHAINS[name]
+    L = np.array([DEFAULT_LENGTHS_M[k] for k in chain.link_names])
+    X = np.stack([chain.make_state(root, np.zeros(3), a, v, L) for a, v in zip(ang, vel)])
+    p = forward_kinematics(chain, X, chain_directions(name))
+    positions[:, chain.joint_indices] = p
+    states[:, chain.joint_indices] = TrackingState.TRACKED
+    return p, ang, L
+
+
 def sinusoidal_recording(
     seconds: float = 10.0,
     seed: int = 0,
@@ -92,12 +105,7 @@ def sinusoidal_recording(
         w = 2 * np.pi * frequency_hz
         ang = posture(name, seated) + amp * (np.sin(w * t[:, None] + phase) - np.sin(phase))
         vel = amp * w * np.cos(w * t[:, None] + phase)
-        L = np.array([DEFAULT_LENGTHS_M[k] for k in chain.link_names])
-        X = np.stack([chain.make_state(root, np.zeros(3), a, v, L) for a, v in zip(ang, vel)])
-        p = forward_kinematics(chain, X, chain_directions(name))
-        truth_p[name], truth_a[name], lengths[name] = p, ang, L
-        positions[:, chain.joint_indices] = p
-        states[:, chain.joint_indices] = TrackingState.TRACKED
+        truth_p[name], truth_a[name], lengths[name] = _chain_truth(name, root, ang, vel, positions, states)
     positions += rng.normal(0.0, noise_m, positions.shape) if noise_m > 0 else 0.0
     u = rng.random(states.shape)
     modelled = states > 0
@@ -147,12 +155,7 @@ def random_acceleration_recording(
             x = x + v
             v = v + sd * rng.standard_normal(len(x0)) - wt * wt * (x - x0) - 2 * damping * wt * v
         vel = np.gradient(ang, FRAME_PERIOD_S, axis=0)
-        L = np.array([DEFAULT_LENGTHS_M[k] for k in chain.link_names])
-        X = np.stack([chain.make_state(root, np.zeros(3), a, w, L) for a, w in zip(ang, vel)])
-        p = forward_kinematics(chain, X, chain_directions(name))
-        truth_p[name], truth_a[name], lengths[name] = p, ang, L
-        positions[:, chain.joint_indices] = p
-        states[:, chain.joint_indices] = TrackingState.TRACKED
+        truth_p[name], truth_a[name], lengths[name] = _chain_truth(name, root, ang, vel, positions, states)
     modelled = states > 0
     positions[modelled] += rng.normal(0.0, noise_m, (int(modelled.sum()), 3))
     return SyntheticRecording(t, positions, states, truth_p, truth_a, lengths)
