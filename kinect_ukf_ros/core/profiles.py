@@ -133,11 +133,10 @@ class Profile:
         v = self.variances[chain.name]
         to_si = FRAME_RATE_HZ**2 if self.velocity_units == "per_frame" else 1.0
         q = np.empty(chain.n)
-        q[0:3] = v["root_position"]
-        q[3:6] = v["root_velocity"] * to_si
-        groups = chain.dof_groups()
-        q[chain.angle_idx] = [v[f"{g}_angle"] for g in groups]
-        q[chain.vel_idx] = [v[f"{g}_angular_velocity"] * to_si for g in groups]
+        value_idx, velocity_idx = chain_value_velocity_idx(chain)
+        value_keys, velocity_keys = chain_value_velocity_keys(chain)
+        q[value_idx] = [v[k] for k in value_keys]
+        q[velocity_idx] = [v[k] * to_si for k in velocity_keys]
         q[chain.length_idx] = v["link_length"]
         return q
 
@@ -174,6 +173,16 @@ def chain_value_velocity_idx(chain: Chain) -> tuple[np.ndarray, np.ndarray]:
     """State indices of the (value, velocity) pairs of ``chain``'s constant-velocity model:
     root position and velocity, then every angle and its angular velocity."""
     return (np.concatenate([np.arange(3), chain.angle_idx]), np.concatenate([np.arange(3, 6), chain.vel_idx]))
+
+
+def chain_value_velocity_keys(chain: Chain) -> tuple[list[str], list[str]]:
+    """The variance key of each state of :func:`chain_value_velocity_idx`, in its order: ``root_position``
+    / ``<group>_angle`` for the values, ``root_velocity`` / ``<group>_angular_velocity`` for the velocities."""
+    groups = chain.dof_groups()
+    return (
+        ["root_position"] * 3 + [f"{g}_angle" for g in groups],
+        ["root_velocity"] * 3 + [f"{g}_angular_velocity" for g in groups],
+    )
 
 
 def process_covariance(q_frame: np.ndarray, pairs: tuple[np.ndarray, np.ndarray], dt_s: float) -> np.ndarray:

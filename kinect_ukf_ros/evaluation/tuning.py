@@ -46,7 +46,7 @@ import numpy as np
 from ..core.chain_filter import ChainFilter
 from ..core.chains import CHAIN_NAMES, Chain
 from ..core.kinematics import forward_kinematics
-from ..core.profiles import Profile, chain_value_velocity_idx, get_profile, joint_kind
+from ..core.profiles import Profile, chain_value_velocity_idx, chain_value_velocity_keys, get_profile, joint_kind
 from ..core.skeleton import FRAME_RATE_HZ, TrackingState
 from ..core.smoother import MomentLog, smooth_increments
 
@@ -99,16 +99,6 @@ class Samples:
                 mine[k] = mine.get(k, 0) + v
 
 
-def _state_keys(chain: Chain) -> tuple[list, list]:
-    """The profile key of each velocity state and of each value state of ``chain``'s
-    constant-velocity pairs (``chain_value_velocity_idx`` order): ``root_velocity`` /
-    ``<group>_angular_velocity`` and ``root_position`` / ``<group>_angle``."""
-    groups = chain.dof_groups()
-    vel = ["root_velocity"] * 3 + [f"{g}_angular_velocity" for g in groups]
-    val = ["root_position"] * 3 + [f"{g}_angle" for g in groups]
-    return val, vel
-
-
 def process_noise_statistics(
     log: MomentLog, chain: Chain, q_frame: np.ndarray, times_s, skip_s: float = SKIP_S
 ) -> tuple[dict, dict, dict, dict]:
@@ -138,7 +128,7 @@ def process_noise_statistics(
     for k in range(len(log)):
         seg_start[k] = times_s[k] if log.starts_segment(k) else seg_start[k - 1]
     pos_idx, vel_idx = chain_value_velocity_idx(chain)
-    val_keys, vel_keys = _state_keys(chain)
+    val_keys, vel_keys = chain_value_velocity_keys(chain)
     v_sum = np.zeros(len(vel_idx))
     a_sum = np.zeros(len(pos_idx))
     n_v = n_a = 0
@@ -199,8 +189,7 @@ def _chain_samples(f: ChainFilter, times_s, positions_m, states, skip_s: float, 
     """:func:`chain_samples`' loop over the frames with the filter ``f`` it made."""
     chain = f.chain.name
     ch = f.chain
-    pos_idx = np.concatenate([np.arange(3), ch.angle_idx])
-    vel_idx = np.concatenate([np.arange(3, 6), ch.vel_idx])
+    pos_idx, vel_idx = chain_value_velocity_idx(ch)
     kinds = [joint_kind(j) for j in ch.joint_names]
     out = Samples()
     last_t = None
