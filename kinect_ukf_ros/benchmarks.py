@@ -14,6 +14,7 @@ import numpy as np
 from .config import load_limits, load_profile
 from .core.chain_filter import ChainFilter
 from .core.chains import CHAIN_NAMES
+from .core.skeleton import FRAME_PERIOD_S
 from .core.structured_ukf import BACKEND as STEP_BACKEND
 from .evaluation.synthetic import sinusoidal_recording
 
@@ -50,7 +51,9 @@ def one_blas_thread() -> bool:
     return False
 
 
-def _time_chain(chain: str, exercise: str, rec, engine: str, frames: int):
+def _time_chain(chain: str, exercise: str, rec, engine: str, frames: int, pause_s: float = 0.0):
+    """Push ``frames`` frames after calibration, timing each; ``pause_s`` > 0 sleeps that long before each
+    timed push (outside the timing), as a live node waits for its next frame."""
     f = ChainFilter(chain, load_profile(exercise), engine=engine, limits=load_limits())
     cal = f.calibration_frames
     results = []
@@ -58,6 +61,8 @@ def _time_chain(chain: str, exercise: str, rec, engine: str, frames: int):
         results += f.push(rec.times_s[i], rec.positions_m[i], rec.states[i])
     times, cpu = [], []
     for i in range(cal, cal + frames):
+        if pause_s > 0:
+            time.sleep(pause_s)
         c0, t0 = time.thread_time(), time.perf_counter()
         results += f.push(rec.times_s[i], rec.positions_m[i], rec.states[i])
         t1, c1 = time.perf_counter(), time.thread_time()
@@ -67,7 +72,9 @@ def _time_chain(chain: str, exercise: str, rec, engine: str, frames: int):
     return np.array(times), results, np.array(cpu)
 
 
-def run_core_bench(frames: int = 300, filterpy_frames: int | None = None, exercise: str = "2MS", seed: int = 0) -> dict:
+def run_core_bench(
+    frames: int = 300, filterpy_frames: int | None = None, exercise: str = "2MS", seed: int = 0, paced: bool = False
+) -> dict:
     """Time one predict+update (``ChainFilter.push`` after calibration) per chain and engine.
 
     Returns ``{"lower": {...}, "upper": {...}, "max_abs_diff": float, ...}`` with, per
@@ -78,7 +85,10 @@ def run_core_bench(frames: int = 300, filterpy_frames: int | None = None, exerci
     engine), ``filterpy_ms_per_step``
     (median, stock filterpy path on the same frames), ``speedup`` (filterpy / structured),
     ``speedup_vs_full``, ``max_abs_diff`` (largest difference of any estimate, structured vs
-    filterpy) and ``full_max_abs_diff`` (full-state batched vs filterpy).
+    filterpy) and ``full_max_abs_diff`` (full-state batched vs filterpy). With ``paced``, also
+    ``paced_cpu_ms_per_step``: the structured engine's median CPU per push when each push follows a sleep of
+    one frame period (33 ms), as in a live node, where caches and the core have gone to other work between
+    frames; ``paced_ratio`` is it over ``cpu_ms_per_step`` (the back-to-back figure).
     """
     filterpy_frames = frames if filterpy_frames is None else filterpy_frames
     cpu = pin_to_one_core()
@@ -102,6 +112,8 @@ def run_core_bench(frames: int = 300, filterpy_frames: int | None = None, exerci
         st_t, st_r, st_cpu = _time_chain(chain, exercise, rec, "structured", frames)
         full_t, full_r, _ = _time_chain(chain, exercise, rec, "fast", frames)
         ref_t, ref_r, _ = _time_chain(chain, exercise, rec, "filterpy", filterpy_frames)
+        if paced:
+            _, _, paced_cpu = _time_chain(chain, exercise, rec, "structured", frames, pause_s=FRAME_PERIOD_S)
         iterated = st_r[-1].iterated_updates if st_r else 0
         diff = max_diff(st_r, ref_r)
         worst = max(worst, diff)
@@ -120,6 +132,9 @@ def run_core_bench(frames: int = 300, filterpy_frames: int | None = None, exerci
             "max_abs_diff": diff,
             "full_max_abs_diff": max_diff(full_r, ref_r),
         }
+        if paced:
+            out[chain]["paced_cpu_ms_per_step"] = 1e3 * float(np.median(paced_cpu))
+            out[chain]["paced_ratio"] = out[chain]["paced_cpu_ms_per_step"] / out[chain]["cpu_ms_per_step"]
     out["max_abs_diff"] = worst
     return out
 
@@ -148,5 +163,13 @@ def format_core_bench(r: dict) -> str:
         f"iterated updates' (lower {r['lower']['iterated_updates']}, upper {r['upper']['iterated_updates']} "
         f"of {r['frames']} frames)"
     )
+    if "paced_cpu_ms_per_step" in r["lower"]:
+        lines.append(
+            "paced: CPU per push when each follows a 33 ms sleep, as in a live node: "
+            + ", ".join(
+                f"{c} {r[c]['paced_cpu_ms_per_step']:.3f} ms ({r[c]['paced_ratio']:.2f}x back-to-back)"
+                for c in CHAIN_NAMES
+            )
+        )
     lines.append("frame budget at 30 Hz: 33.3 ms")
     return "\n".join(lines)

@@ -17,6 +17,12 @@ def register(sub) -> None:
     p.add_argument("--filterpy-frames", type=int, default=None, help="frames for the filterpy path (default: --frames)")
     p.add_argument("--exercise", default="2MS", help="profile (default 2MS)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument(
+        "--paced",
+        action="store_true",
+        help="also time the structured step with a one-frame (33 ms) sleep before each push, as a live node "
+        "runs it (adds about frames x 33 ms per chain)",
+    )
     p.add_argument("--ros", action="store_true", help="benchmark the ROS graph instead (needs ROS 2)")
     p.add_argument("--seconds", type=float, default=120.0, help="--ros: seconds of 30 Hz input (default 120)")
     p.add_argument(
@@ -58,6 +64,8 @@ def run(args) -> int:
         return 0
     from ..benchmarks import format_core_bench, run_core_bench
 
-    result = run_core_bench(frames=args.frames, filterpy_frames=args.filterpy_frames, exercise=args.exercise)
+    result = run_core_bench(
+        frames=args.frames, filterpy_frames=args.filterpy_frames, exercise=args.exercise, paced=args.paced
+    )
     print(json.dumps(result) if args.json else format_core_bench(result))
     return 0
