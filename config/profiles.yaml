@@ -54,7 +54,9 @@
 #                            bound under the constant-velocity model and drag the chain off (measured:
 #                            upper chain drifting to 6-43 mm error on a static noise-free posture within
 #                            20 s). 1 rad is far weaker than the joint observations of any observable angle.
-#                            The root's heading has no prior (a person may face any way).
+#                            The root's heading has no prior (a person may face any way), nor has a knee in
+#                            a frame that uses its hip, knee and ankle: they fix a hinge's angle, and the prior
+#                            only pulled the bent knee towards straight (docs/evaluation.md).
 #   pelvis_tilt_prior_sd_rad the same prior, tighter, on pelvis flexion and abduction: the hips lie almost
 #                            on the pelvis's flexion axis, so the lower chain's joints barely see its tilt,
 #                            and hip flexion absorbed it (simulated chair stand: pelvis -47 deg for a true

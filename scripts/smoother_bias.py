@@ -5,9 +5,12 @@ smoothed sit-to-stand knee is further from Vicon"): prints figures, asserts noth
     python scripts/smoother_bias.py sim 30SCS 8FUAG --seeds 1 2 3
     python scripts/smoother_bias.py uiprmd ../shared/data/uiprmd-dev --movement m05
 
-``sim``: per exercise and seed (30 s, default corruption; ``--without PART``, ``--clean``), for
-raw geometry, the filter and the smoother: knee flexion RMSE and mean error (bias) against the
-truth, over all frames and where the true knee is below 20 deg (standing); hip flexion RMSE (the
+``sim``: per exercise and seed (30 s, default corruption; ``--without PART``, ``--clean``; ``--no-priors``:
+the three neutral-posture priors made negligible), for raw geometry, the filter and the smoother: knee
+flexion RMSE and mean error (bias) against the truth, over all frames, where the true knee is below 20 deg
+(standing), and where it accelerates into flexion or out of it (beyond 200 deg/s^2: a constant-velocity
+filter lags a curve on its outer side, so there the two signs split a dynamic bias from a static one);
+hip flexion RMSE (the
 pelvis-relative DOF, as ``evaluate`` scores it), the pelvis tilt's RMSE (``pelvis_flexion``), and
 the RMSE of ``hip - pelvis_flexion`` (the thigh against the vertical, which the joints see). Means
 over both sides.
@@ -39,7 +42,14 @@ def mean(a: np.ndarray) -> float:
     return float(np.mean(a)) if len(a) else float("nan")
 
 
-def sim(exercises, seeds, without=(), clean: bool = False) -> None:
+#: angle_prior_sd_rad, pelvis_tilt_prior_sd_rad, twist_prior_sd_rad made negligible (``--no-priors``)
+NO_PRIORS = {"angle_prior_sd_rad": 100.0, "pelvis_tilt_prior_sd_rad": 100.0, "twist_prior_sd_rad": 100.0}
+ACCELERATION_DEG_S2 = 200.0
+
+
+def sim(exercises, seeds, without=(), clean: bool = False, priors: bool = True) -> None:
+    from kinect_ukf_ros.config import load_profile
+    from kinect_ukf_ros.core.profiles import get_profile
     from kinect_ukf_ros.evaluation import metrics
     from kinect_ukf_ros.evaluation.compare import run_ukf
     from kinect_ukf_ros.evaluation.corruption import CorruptionConfig
@@ -47,8 +57,14 @@ def sim(exercises, seeds, without=(), clean: bool = False) -> None:
 
     config = CorruptionConfig.clean() if clean else CorruptionConfig.default().without(*without)
 
-    print("exercise seed method | knee RMSE, bias, bias <20 deg | hip RMSE | pelvis tilt RMSE | hip - tilt RMSE (deg)")
+    print(
+        "exercise seed method | knee RMSE, bias, bias <20 deg, bias accelerating + / - | hip RMSE | "
+        "pelvis tilt RMSE | hip - tilt RMSE (deg)"
+    )
     for ex in exercises:
+        profile = load_profile(ex)
+        if not priors:
+            profile = get_profile(profile.to_dict() | {"name": profile.name, **NO_PRIORS})
         for seed in seeds:
             s = simulate(ex, seconds=30, seed=seed, config=config)
             idx = s.observed.frame_index
@@ -57,15 +73,18 @@ def sim(exercises, seeds, without=(), clean: bool = False) -> None:
             geo = metrics.geometric_angles_rad(s.observed.positions_m)
             runs = {"raw": {k: np.degrees(v[skip:]) for k, v in geo.items()}}
             for method, smooth in (("ukf", False), ("smooth", True)):
-                _, angles = run_ukf(s, smooth=smooth)
+                _, angles = run_ukf(s, profile=profile, smooth=smooth)
                 runs[method] = {k: np.degrees(v[skip:]) for k, v in angles.items()}
             for method, a in runs.items():
                 knee = [a[f"knee_{d}_flexion"] - truth[f"knee_{d}_flexion"] for d in SIDES]
                 low = [truth[f"knee_{d}_flexion"] < 20 for d in SIDES]
+                acc = [np.gradient(np.gradient(truth[f"knee_{d}_flexion"])) * 900.0 for d in SIDES]
                 line = (
                     f"{ex:6s} {seed:3d} {method:7s} | {np.mean([rms(e) for e in knee]):5.2f} "
                     f"{np.mean([mean(e) for e in knee]):+6.2f} "
-                    f"{np.mean([mean(e[m]) for e, m in zip(knee, low)]):+6.2f}"
+                    f"{np.mean([mean(e[m]) for e, m in zip(knee, low)]):+6.2f} "
+                    f"{np.mean([mean(e[c > ACCELERATION_DEG_S2]) for e, c in zip(knee, acc)]):+6.2f} "
+                    f"{np.mean([mean(e[c < -ACCELERATION_DEG_S2]) for e, c in zip(knee, acc)]):+6.2f}"
                 )
                 if method != "raw":
                     tilt = a["pelvis_flexion"] - truth["pelvis_flexion"]
@@ -155,6 +174,7 @@ def main() -> None:
     s.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     s.add_argument("--without", nargs="+", default=[], help="corruption parts off (length, inferred, jitter ...)")
     s.add_argument("--clean", action="store_true", help="no corruption: the Kinect sees the truth")
+    s.add_argument("--no-priors", action="store_true", help="the three neutral-posture priors' SDs 100")
     u = sub.add_parser("uiprmd")
     u.add_argument("folder", type=Path)
     u.add_argument("--movement", default="m05")
@@ -163,7 +183,7 @@ def main() -> None:
     u.add_argument("--no-prior", action="store_true", help="angle_prior_sd_rad 100: no neutral-posture pull")
     args = p.parse_args()
     if args.what == "sim":
-        sim(args.exercises, args.seeds, args.without, args.clean)
+        sim(args.exercises, args.seeds, args.without, args.clean, not args.no_priors)
     else:
         uiprmd(args.folder, args.movement, args.subjects, not args.no_limits, not args.no_prior)
 

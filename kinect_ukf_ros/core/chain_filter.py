@@ -125,6 +125,12 @@ TWIST_DOFS = (
     "sternoclavicular_left_rotation",
     "sternoclavicular_right_rotation",
 )
+#: The knees (DOF, its three joints): the distance of the outer two joints fixes a hinge's angle, so a frame
+#: that uses all three sees it and its neutral-posture prior is left out (see ``_set_noise``). Not the elbows:
+#: measured, simulated 8FUAG's elbow RMSE rose 2.3 -> 2.6 deg without their prior (docs/evaluation.md).
+OBSERVED_HINGES = tuple(
+    (f"knee_{side}_flexion", (f"hip_{side}", f"knee_{side}", f"ankle_{side}")) for side in ("left", "right")
+)
 
 
 class _Update(NamedTuple):
@@ -308,9 +314,35 @@ class ChainFilter:
                 for i in prior
             ]
         )
+        # A knee whose three joints the frame uses is seen: the prior would only pull it towards straight
+        # (noise-free simulated 8FUAG joints: the knee 1.2-1.9 deg low on average). A frame that misses one
+        # of them keeps the knee's prior (nothing else holds it then).
+        joints = self.chain.joint_names
+        self._hinge_priors = [
+            (prior.index(names.index(d)), np.array([joints.index(j) for j in js]))
+            for d, js in OBSERVED_HINGES
+            if d in names and names.index(d) in prior and all(j in joints for j in js)
+        ]
+        self._prior_by_seen: dict[tuple, tuple] = {}  # hinges seen -> (idx, mean, var) of the prior applied
         self._prior_idx = self.chain.angle_idx[prior]
         self._prior_mean = np.zeros(len(prior))
         self._prior_var = sd**2
+
+    def _prior_for(self, used: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The neutral-posture prior ``(idx, mean, var)`` for a frame that uses the joints ``used`` (a mask):
+        without the hinges whose three joints are all used."""
+        seen = tuple(bool(used[js].all()) for _, js in self._hinge_priors)
+        got = self._prior_by_seen.get(seen)
+        if got is None:
+            keep = np.ones(len(self._prior_idx), dtype=bool)
+            for (k, _), s in zip(self._hinge_priors, seen):
+                keep[k] = not s
+            got = self._prior_by_seen[seen] = (
+                np.ascontiguousarray(self._prior_idx[keep]),
+                np.ascontiguousarray(self._prior_mean[keep]),
+                np.ascontiguousarray(self._prior_var[keep]),
+            )
+        return got
 
     def _start(self) -> list[StepResult]:
         buf = self._buffer
@@ -610,6 +642,7 @@ class ChainFilter:
         x_prior, P_prior = self.ukf.x.copy(), self.ukf.P.copy()
         hx = self._hx(mask)
         gated_mask, n_gated, swapped = 0, 0, False
+        used = mask  # the joints the update takes (less those the screening refuses)
         with np.errstate(all="ignore"):  # non-finite results are caught below
             predicted = self.ukf.predict_observation(R, hx)
             if self.gating:
@@ -645,6 +678,7 @@ class ChainFilter:
                 if n_gated:
                     keep_joint = mask.copy()
                     keep_joint[rows.used[~s.keep]] = False
+                    used = keep_joint
                     keep = np.repeat(s.keep, 3)
                     z, R = z[keep], R[np.ix_(keep, keep)]
                     hx, predicted, n_obs = self._hx(keep_joint), None, n_obs - n_gated
@@ -654,7 +688,7 @@ class ChainFilter:
             iterated = self.ukf.iterated_updates
             nis = self.ukf.update(z, R, hx, predicted=predicted)  # NIS of the joint observations
             self.counters.iterated_updates += self.ukf.iterated_updates - iterated
-            self.ukf.linear_update(self._prior_idx, self._prior_mean, self._prior_var)
+            self.ukf.linear_update(*self._prior_for(used))
         if not (self._finite(self.ukf.x, self.ukf.P) and np.isfinite(nis)):
             self._restore(x_prior, P_prior)
             self.counters.rejected_updates += 1
