@@ -104,3 +104,33 @@ def test_a_one_frame_ankle_flip_leaves_the_standing_knee_straight():
     speed = np.array([r.velocities_rad_s[DOF["knee_right_flexion"]] for r in out])
     assert np.abs(knee[i:]).max() < 5.0
     assert np.abs(speed).max() <= HINGE_MAX_SPEED_RAD_S
+
+
+def test_the_hinge_test_takes_the_predicted_state_joints_where_given():
+    # A wide prior's unscented mean is no posture: averaging a leg's sigma points draws the ankle in
+    # towards the knee, so its flexion reads far from the state's (simulated 2MS at 15 Hz: 105-178 deg
+    # against an observed 1-4). Against that mean a straight observed leg "jumped"; against the
+    # predicted state's own joints it did not.
+    straight = _standing_joints()
+    drawn_in = _flipped(straight, 150.0)
+    assert sc.hinge_jumps(straight, drawn_in, ALL, ROWS, LAYOUT, frames=2).any()
+    n = LOWER.n_obs
+    lengths = np.array([DEFAULT_LENGTHS_M[k] for k in LOWER.link_names])
+    kwargs = dict(chi2=1e9, max_frames=5, length_tol_m=10.0, frames=2)  # only the hinge test can refuse
+    S = np.eye(3 * n) * 0.5**2
+    args = (straight.ravel(), np.full(n, 1e-4), ALL, ROWS, LAYOUT, sc.GateMemory.fresh(n), lengths)
+    on_mean = sc.screen(*args, prediction=(drawn_in.ravel(), S), **kwargs)
+    assert not on_mean.keep.all()
+    on_state = sc.screen(*args, prediction=(drawn_in.ravel(), S), predicted_joints=straight.ravel(), **kwargs)
+    assert on_state.keep.all() and on_state.n_gated == 0
+
+
+def test_2ms_at_15_hz_gates_no_more_than_one_percent_and_beats_raw():
+    # Every 2nd frame of a simulated step test: the hinge test on the unscented mean of the wider prior
+    # refused 3.5 % of the joints and the UKF lost to the raw joints (28.5 against 24.9 mm, seeds 1-3).
+    from kinect_ukf_ros.evaluation.compare import evaluate_simulation
+    from kinect_ukf_ros.evaluation.simulate import at_rate, simulate
+
+    r = evaluate_simulation(at_rate(simulate("2MS", 16.0, 1), 15), ("raw", "ukf"))
+    assert r["ukf"]["rmse_mm"] < r["raw"]["rmse_mm"], (r["ukf"]["rmse_mm"], r["raw"]["rmse_mm"])
+    assert r["ukf"]["gated_fraction"] <= 0.01, r["ukf"]["gated_fraction"]

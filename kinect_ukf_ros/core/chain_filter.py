@@ -660,6 +660,10 @@ class ChainFilter:
                     length_tol_m=self.profile.gate_length_m,
                     prediction=predicted[1:] if gate else None,
                     frames=self._frames,
+                    # Over more than one frame the hinge test takes the predicted state's own joints (h of
+                    # the prior mean; screening.screen); over one, the unscented mean as the gate does (on
+                    # UI-PRMD's straight-leg raises it refused one more glitch episode of 50).
+                    predicted_joints=predicted[0][0] if gate and self._frames > 1 else None,
                 )
                 self._gate_memory = s.memory
                 self.counters.swaps_total += s.n_swaps

@@ -574,6 +574,7 @@ def screen(
     length_tol_m: float,
     prediction: tuple[np.ndarray, np.ndarray] | None = None,
     frames: int = 1,
+    predicted_joints: np.ndarray | None = None,
 ) -> Screening:
     """Screen one frame's observation of the usable joints.
 
@@ -599,6 +600,11 @@ def screen(
         The profile's ``gate_chi2``, ``gate_max_frames`` and ``gate_length_m``.
     frames : int
         Frames (at 30 Hz) since the last update: the gate's run and level count time.
+    predicted_joints : ndarray, shape (>= 3 n,), optional
+        The joints of the predicted state itself (``h`` of the prior mean), for the hinge test; default
+        ``z_pred``. The unscented mean of a wide prior's joints is no posture: averaging a leg's sigma
+        points draws the ankle in towards the knee (simulated 2MS at 15 Hz: its knee read 105-178 deg
+        against an observed 1-4), and the hinge test refused sound knees and ankles on it.
     """
     n = len(rows.used)
     zj = z.reshape(n, 3)
@@ -624,6 +630,7 @@ def screen(
     else:
         info = block_information(S, n)
         d2 = mahalanobis2(zj - zpj, info)
+    zhj = zpj if predicted_joints is None else np.asarray(predicted_joints)[: 3 * n].reshape(n, 3)
     zj, d2, swapped = unswap(zj, rows, zpj, info, d2)
     off_by, directions = length_outliers(
         zj, d2, mask, rows, layout, lengths_m, length_tol_m, with_directions=True, zp=zpj
@@ -632,10 +639,10 @@ def screen(
     extra = length_covariance(off_by, directions, r_m2) if off.any() else None
     if _kernels is not None:
         return _screen_tail_compiled(
-            zj, zpj, d2, mask, rows, layout, memory, chi2, max_frames, frames, off, extra, swapped
+            zj, zpj, zhj, d2, mask, rows, layout, memory, chi2, max_frames, frames, off, extra, swapped
         )
     level, run = memory.level[mask], memory.run[mask]
-    gated = innovation_gate(d2, level, chi2) | hinge_jumps(zj, zpj, mask, rows, layout, frames)
+    gated = innovation_gate(d2, level, chi2) | hinge_jumps(zj, zhj, mask, rows, layout, frames)
     if gated.any():
         gated = limb_below(gated, zj - zpj, mask, rows, layout)
     passed = ~gated
@@ -656,14 +663,15 @@ def screen(
     )
 
 
-def _screen_tail_compiled(zj, zpj, d2, mask, rows, layout, memory, chi2, max_frames, frames, off, extra, swapped):
+def _screen_tail_compiled(zj, zpj, zhj, d2, mask, rows, layout, memory, chi2, max_frames, frames, off, extra, swapped):
     """:func:`screen` from the gate on, compiled: the same tests and memory in two calls (the limb
-    below, where a joint is refused, in numpy between them)."""
+    below, where a joint is refused, in numpy between them); ``zhj`` the joints the hinge test takes."""
     c = np.ascontiguousarray
     zj, zpj, d2, mask = c(zj, dtype=float), c(zpj, dtype=float), c(d2, dtype=float), c(mask, dtype=bool)
+    zhj = zpj if zhj is zpj else c(zhj, dtype=float)
     row, hinges = rows.row, layout.hinges  # int64 already
     level_all, run_all = c(memory.level, dtype=float), c(memory.run, dtype=np.int64)
-    gated = _kernels.gate(d2, level_all[mask], chi2, zj, zpj, mask, row, hinges, HINGE_JUMP_RAD * max(frames, 1))
+    gated = _kernels.gate(d2, level_all[mask], chi2, zj, zhj, mask, row, hinges, HINGE_JUMP_RAD * max(frames, 1))
     if gated.any():
         gated = c(limb_below(gated, zj - zpj, mask, rows, layout), dtype=bool)
     keep, run, level, n_gated, gated_mask = _kernels.gate_memory(
