@@ -333,3 +333,30 @@ def test_a_prediction_that_is_not_positive_definite_is_repaired_as_the_numpy_pat
     assert fast.repairs == ref.repairs == 1
     assert np.array_equal(fast.P, ref.P) and np.array_equal(fast.x, ref.x)
     np.testing.assert_allclose(fast.sigmas, ref.sigmas, rtol=0, atol=1e-12)
+
+
+def test_lost_limbs_gives_the_numpy_versions_bits():
+    """The lost-limb test (chain_filter.lost_limbs) compiled and in numpy: the same bit mask on random
+    frames, about a quarter of them lost, some swapped, some with a stretched link or a joint not tracked."""
+    rng = np.random.default_rng(7)
+    f = chain_filter.ChainFilter("lower", load_profile("2MS"))
+    table, tracked = f._limb_table, int(chain_filter.TrackingState.TRACKED)
+    n_joints = len(f.chain.joint_names)
+    x = np.zeros(f.chain.n)
+    x[f.chain.length_idx] = 0.4
+    masks = set()
+    for _ in range(2000):
+        obs = rng.normal(0.0, 0.3, (n_joints, 3))
+        for a, b, c, _, _, _ in table:  # joints 0.4 m apart, give or take a stretch
+            obs[b] = obs[a] + rng.choice([0.4, 0.6]) * np.array([0.0, -1.0, 0.0])
+            obs[c] = obs[b] + rng.choice([0.4, 0.45]) * np.array([0.0, -1.0, 0.0])
+        positions = obs + rng.choice([0.0, 0.3], (n_joints, 1)) * rng.normal(0.0, 1.0, (n_joints, 3))
+        if rng.random() < 0.2:
+            positions[table[0, 1:3]] = obs[table[1, 1:3]]  # the left leg's state on the right's observation
+        states = rng.choice([1, 2, 2, 2], n_joints).astype(np.int64)
+        mask = rng.random(n_joints) < 0.95
+        args = (np.ascontiguousarray(obs), states, mask, np.ascontiguousarray(positions), x, table, 0.10, 0.15)
+        got = nb.lost_limbs(*args, tracked)
+        assert got == chain_filter.lost_limbs(*args, tracked)
+        masks.add(got)
+    assert masks == {0, 1, 2, 3}  # every outcome met

@@ -818,3 +818,50 @@ def hinges_idle(x, angle_idx, near, held):
         if x[angle_idx[i]] <= near[i] or held[i] != 0:
             return False
     return True
+
+
+@njit(types.float64(_f8_2, types.int64, _f8_2, types.int64), **_OPTS)
+def _dist(p, i, q, j):
+    """The distance of row ``i`` of ``p`` from row ``j`` of ``q`` (3-vectors)."""
+    d0 = p[i, 0] - q[j, 0]
+    d1 = p[i, 1] - q[j, 1]
+    d2 = p[i, 2] - q[j, 2]
+    return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@njit(
+    types.int64(
+        _f8_2, _i8_1, types.boolean[::1], _f8_2, _f8_1, types.int64[:, ::1], types.float64, types.float64, types.int64
+    ),
+    **_OPTS,
+)
+def lost_limbs(obs_pos, obs_state, mask, positions, x, limbs, tol, lost_m, tracked):
+    """``chain_filter.lost_limbs`` as a bit mask (bit i: limb i): per limb, a row ``(a, b, c, ab, bc, other)``
+    of ``limbs`` (the rows of its root, middle and end joint, the state indices of its two lengths in ``x``,
+    the other side's limb), whether its three joints are tracked and agree with its lengths within ``tol``
+    while the state's middle or end joint (``positions``) is more than ``lost_m`` from them and from the
+    other side's observed ones (where those are usable)."""
+    n = limbs.shape[0]
+    seen = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        a, b, c = limbs[i, 0], limbs[i, 1], limbs[i, 2]
+        seen[i] = (
+            mask[a] and mask[b] and mask[c]
+            and obs_state[a] == tracked and obs_state[b] == tracked and obs_state[c] == tracked
+        )  # fmt: skip
+    out = 0
+    for i in range(n):
+        if not seen[i]:
+            continue
+        a, b, c, o = limbs[i, 0], limbs[i, 1], limbs[i, 2], limbs[i, 5]
+        if abs(_dist(obs_pos, a, obs_pos, b) - x[limbs[i, 3]]) >= tol:
+            continue
+        if abs(_dist(obs_pos, b, obs_pos, c) - x[limbs[i, 4]]) >= tol:
+            continue
+        if max(_dist(positions, b, obs_pos, b), _dist(positions, c, obs_pos, c)) <= lost_m:
+            continue
+        ob, oc = limbs[o, 1], limbs[o, 2]
+        if mask[ob] and mask[oc] and max(_dist(positions, b, obs_pos, ob), _dist(positions, c, obs_pos, oc)) <= lost_m:
+            continue
+        out |= 1 << i
+    return out

@@ -81,6 +81,7 @@ from .chains import Chain, get_chain
 from .compiled import load_kernels
 from .counters import ChainCounters
 from .kinematics import forward_kinematics, kernel_arguments
+from .limb_ik import fit_limb
 from .limits import (
     HINGE_MAX_SPEED_RAD_S,
     HINGES,
@@ -113,7 +114,27 @@ ENGINES: dict[str, Callable[[Chain, np.ndarray, np.ndarray, int], Engine]] = {
 
 ROOT = JOINT_INDEX["spine_base"]
 #: The tracking states as plain ints (an enum member's attribute look-up is a Python call per frame).
-_NOT_TRACKED, _INFERRED = int(TrackingState.NOT_TRACKED), int(TrackingState.INFERRED)
+_NOT_TRACKED, _INFERRED, _TRACKED = (
+    int(TrackingState.NOT_TRACKED),
+    int(TrackingState.INFERRED),
+    int(TrackingState.TRACKED),
+)
+#: A limb (``LIMBS``) is lost when its middle or end joint is this far (m) from tracked joints that agree
+#: with its lengths for the profile's ``gate_max_frames`` (at 30 Hz) in a row, the time the gate gives a
+#: refused joint before it lets it pass; its fit must come this close (RMS distance of its joints, m) to be
+#: taken (``ChainFilter._reanchor_lost_limbs``).
+LOST_LIMB_M = 0.15
+LOST_LIMB_FIT_M = 0.05
+#: The limbs re-anchored when lost, per side: (root, middle, end joint, a further joint the fit takes where
+#: tracked or None, the DOF prefixes of the limb).
+LIMBS = tuple(
+    (f"{r}_{side}", f"{m}_{side}", f"{e}_{side}", f"{f}_{side}" if f else None, tuple(f"{d}_{side}_" for d in dofs))
+    for r, m, e, f, dofs in (
+        ("hip", "knee", "ankle", "foot", ("hip", "knee", "ankle")),
+        ("shoulder", "elbow", "wrist", None, ("shoulder", "elbow")),
+    )
+    for side in ("left", "right")
+)
 #: DOFs the joint positions barely observe (see ``_set_noise``).
 PELVIS_TILT_DOFS = ("pelvis_flexion", "pelvis_abduction")
 TWIST_DOFS = (
@@ -208,6 +229,31 @@ class ChainFilter:
         self._hinge_angle_idx = self.chain.angle_idx[[k for k, _, _ in self._hinges]].astype(np.int64)
         lo = self._bounds[0] if self._bounds is not None else np.full(len(dofs), -np.inf)
         self._hinge_near = np.array([lo[k] + REANCHOR_NEAR_RAD for k, _, _ in self._hinges], dtype=float)
+        # The chain's limbs (LIMBS) for _reanchor_lost_limbs: (root, middle, end, extra joint or -1, the
+        # limb's DOFs, its two links), rows of obs_pos and indices of dof_names / link_names.
+        links = self.chain.link_names
+        self._limbs = [
+            (
+                names.index(r),
+                names.index(m),
+                names.index(e),
+                names.index(f) if f in names else -1,
+                np.array([i for i, d in enumerate(dofs) if d.startswith(prefixes)]),
+                links.index(f"length_{r}_{m}"),
+                links.index(f"length_{m}_{e}"),
+            )
+            for r, m, e, f, prefixes in LIMBS
+            if r in names and m in names and e in names
+        ]
+        # (root, middle, end row, state index of each length, the other side's limb) per limb, for lost_limbs;
+        # LIMBS lists each kind left, then right.
+        self._limb_table = np.array(
+            [
+                (a, b, c, self.chain.length_idx[ab], self.chain.length_idx[bc], i ^ 1)
+                for i, (a, b, c, _, _, ab, bc) in enumerate(self._limbs)
+            ],
+            dtype=np.int64,
+        ).reshape(-1, 6)
         self._advance_idx = (
             np.concatenate([np.arange(3), self.chain.angle_idx]).astype(np.int64),
             np.concatenate([np.arange(3, 6), self.chain.vel_idx]).astype(np.int64),
@@ -235,6 +281,8 @@ class ChainFilter:
         self._gate_memory = screening.GateMemory.fresh(self.chain.n_obs)
         self._bad_run = 0  # consecutive diverging frames
         self._held = np.zeros(len(self._hinges), dtype=int)  # frames (30 Hz) each hinge sat held at its bound
+        self._lost = np.zeros(len(self._limbs), dtype=np.int64)  # frames (30 Hz) each limb has been lost
+        self._any_lost = False
         self._window_start: float | None = None  # time of the first calibration frame
         self._length_window: list[np.ndarray] | None = []  # tracked link lengths until the last re-calibration
         self._recalibrations_done = 0
@@ -523,10 +571,17 @@ class ChainFilter:
             self._reanchor_held_hinges(obs_pos, mask, update)
         if self._length_window is not None:
             self._recalibrate_lengths(time_s, obs_pos, obs_state)
+        outputs = self._outputs()
+        if (
+            self._bounds is not None
+            and usable
+            and self._reanchor_lost_limbs(obs_pos, obs_state, mask, update, outputs[0])
+        ):
+            outputs = self._outputs()
         if self.moments is not None:
             self.moments.append(self.ukf.x, self.ukf.P, dt, self._segment_start, repaired_prior)
         self._segment_start = False
-        return self._result(time_s, update, diverged)
+        return self._result(time_s, update, diverged, outputs)
 
     def _within_limits(self) -> bool:
         """True where the state is within its limits, so that ``clip_state`` and ``clip_speed`` would
@@ -611,6 +666,71 @@ class ChainFilter:
         if x is not None:
             self._restore(x, P)
             self._segment_start = True  # not a Kalman update of the prediction: the smoother starts afresh here
+
+    def _reanchor_lost_limbs(
+        self, obs_pos: np.ndarray, obs_state: np.ndarray, mask: np.ndarray, update: _Update, positions: np.ndarray
+    ) -> bool:
+        """Re-anchor a limb (``LIMBS``: a leg, an arm) whose middle or end joint the filter holds more
+        than ``LOST_LIMB_M`` from tracked joints that agree with the limb's two lengths (within
+        ``gate_length_m``), for ``gate_max_frames`` (at 30 Hz) in a row: its angles become the fit
+        of its observed joints by the chain's kinematics (``limb_ik.fit_limb``, from the state's angles
+        and from a neutral limb bent as observed, within the limits), its angular velocities 0 and its
+        rows of P their initial values; the rest of the chain keeps its state.
+
+        Why: a wide prior (a low frame rate under a loose table) can land the update on a folded leg
+        that the next predictions keep (simulated 2MS at 5 Hz: a knee at 150 deg, the hip at 133, while
+        the person stands), and the gate then refuses the joints that show the person. Joints that agree
+        with the lengths are the person, not a jump: a jumped middle joint stretches a link. Not in a
+        frame whose swap was undone, nor where the other side's observed joints lie on this limb's (the
+        legs exchanged: a swap the screening refused). ``positions``: the current state's joints.
+        Returns whether a limb was re-anchored."""
+        if not self._limbs or update.swapped:
+            return False
+        chain = self.chain
+        x = np.ascontiguousarray(self.ukf.x, dtype=float)
+        args = (obs_pos, obs_state, mask, positions, x, self._limb_table, self.profile.gate_length_m, LOST_LIMB_M)
+        if _kernels is not None and obs_state.dtype == np.int64 and obs_pos.flags.c_contiguous:
+            lost_now = _kernels.lost_limbs(*args, _TRACKED)
+        else:
+            lost_now = lost_limbs(*args, _TRACKED)
+        if not lost_now and not self._any_lost:
+            return False
+        x, P = np.array(x), None
+        for h, (a, b, c, extra, limb, _, _) in enumerate(self._limbs):
+            lost = bool(lost_now >> h & 1)
+            self._lost[h] = self._lost[h] + self._frames if lost else 0
+            if self._lost[h] < self.profile.gate_max_frames:
+                continue
+            self._lost[h] = 0
+            joints = np.array([b, c] + ([extra] if extra >= 0 and mask[extra] and obs_state[extra] == _TRACKED else []))
+            hinge = [chain.dof_names[d] for d in limb].index(f"{chain.joint_names[b]}_flexion")
+            neutral = np.zeros(len(limb))
+            neutral[hinge] = observed_flexion(obs_pos[a], obs_pos[b], obs_pos[c])
+            lo, hi = self._bounds
+            angles, rms = fit_limb(
+                chain, x, self._directions, limb, joints, obs_pos[joints],
+                [x[chain.angle_idx[limb]], neutral], lo[limb], hi[limb],
+            )  # fmt: skip
+            if rms > LOST_LIMB_FIT_M:
+                continue
+            if P is None:
+                P = np.array(self.ukf.P)
+            ang, vel = chain.angle_idx[limb], chain.vel_idx[limb]
+            x[ang] = angles
+            x[vel] = 0.0
+            rows = np.concatenate([ang, vel])
+            P[rows, :] = 0.0
+            P[:, rows] = 0.0
+            P[rows, rows] = 100.0 * self._q[rows]
+            self.counters.reanchors += 1
+        self._any_lost = bool(self._lost.any())
+        if P is None:
+            return False
+        # No smoother segment starts here (unlike the held-hinge re-anchor): the backward pass then carries the
+        # re-anchored limb back over the frames it was lost; a new segment left those frames as the forward
+        # pass had them and spread them (simulated US under faults: smoothed worst error 148 mm, 66 without).
+        self._restore(x, P)
+        return True
 
     def _update(self, obs_pos: np.ndarray, obs_state: np.ndarray, mask: np.ndarray) -> _Update:
         """Screen the usable joints (``mask``) and update with those kept."""
@@ -738,15 +858,20 @@ class ChainFilter:
     def _restore(self, x: np.ndarray, P: np.ndarray) -> None:
         self.ukf.x, self.ukf.P = x, P
 
-    def _result(self, time_s: float, update: _Update, diverged: bool) -> StepResult:
+    def _outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(positions (n_joints, 3), sd (n,))`` of the current state: its joints and its states' SDs."""
+        x = np.array(self.ukf.x)
+        if _kernels is not None and self._fk_args is not None:  # the same numbers, one call
+            return _kernels.outputs(x, np.ascontiguousarray(self.ukf.P, dtype=float), *self._fk_args)
+        positions = forward_kinematics(self.chain, x, self._directions)
+        return positions, np.sqrt(np.clip(np.diagonal(np.asarray(self.ukf.P)), 0.0, None))
+
+    def _result(self, time_s: float, update: _Update, diverged: bool, outputs=None) -> StepResult:
+        """The frame's result; ``outputs``: :meth:`_outputs` of the current state where the caller has it."""
         self.counters.repairs = self.ukf.repairs  # the engine counts them (carried across re-initialisations)
         x = np.array(self.ukf.x)
         chain = self.chain
-        if _kernels is not None and self._fk_args is not None:  # the same numbers, one call
-            positions, sd = _kernels.outputs(x, np.ascontiguousarray(self.ukf.P, dtype=float), *self._fk_args)
-        else:
-            positions = forward_kinematics(chain, x, self._directions)
-            sd = np.sqrt(np.clip(np.diagonal(np.asarray(self.ukf.P)), 0.0, None))
+        positions, sd = self._outputs() if outputs is None else outputs
         return StepResult(
             chain=chain.name,
             time_s=time_s,
@@ -767,6 +892,30 @@ class ChainFilter:
             velocity_sd_rad_s=sd[chain.vel_idx],
             **self.counters.counts(),
         )
+
+
+def lost_limbs(obs_pos, obs_state, mask, positions, x, limbs, tol, lost_m, tracked) -> int:
+    """Per limb, a row ``(a, b, c, ab, bc, other)`` of ``limbs`` (the rows of its root, middle and end joint
+    in ``obs_pos`` and ``positions``, the state indices of its two lengths in ``x``, the other side's limb):
+    whether its three joints are ``tracked`` and agree with its lengths within ``tol`` while the state's
+    middle or end joint (``positions``) is more than ``lost_m`` from them, and from the other side's observed
+    ones where those are usable (``ChainFilter._reanchor_lost_limbs``). Returns a bit mask (bit i: limb i)."""
+    a, b, c, ab, bc, other = limbs.T
+    seen = (
+        mask[a] & mask[b] & mask[c] & (obs_state[a] == tracked) & (obs_state[b] == tracked) & (obs_state[c] == tracked)
+    )
+    if not seen.any():
+        return 0
+
+    def dist(p, i, q, j):
+        return np.linalg.norm(p[i] - q[j], axis=1)
+
+    lost = seen & (np.abs(dist(obs_pos, a, obs_pos, b) - x[ab]) < tol)
+    lost &= np.abs(dist(obs_pos, b, obs_pos, c) - x[bc]) < tol
+    lost &= np.maximum(dist(positions, b, obs_pos, b), dist(positions, c, obs_pos, c)) > lost_m
+    swap = np.maximum(dist(positions, b, obs_pos, b[other]), dist(positions, c, obs_pos, c[other]))
+    lost &= (swap > lost_m) | ~(mask[b[other]] & mask[c[other]])
+    return int(sum(1 << i for i in np.flatnonzero(lost)))
 
 
 def _block_diagonal(blocks: np.ndarray) -> np.ndarray:

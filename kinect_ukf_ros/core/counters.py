@@ -32,7 +32,10 @@ class ChainCounters:
     downweighted_total: int = _count("joints down-weighted for breaking their calibrated link lengths")
     clipped_total: int = _count("DOF values clipped into their anatomical range")
     iterated_updates: int = _count("updates iterated because one linearisation did not hold (ukf.iterate_update)")
-    reanchors: int = _count("limbs re-anchored: a knee held at its hyperextension bound while the joints show it bent")
+    reanchors: int = _count(
+        "limbs re-anchored: a knee held at its hyperextension bound while the joints show it bent, or a leg or "
+        "arm the filter lost while its joints agree with its lengths"
+    )
     length_recalibrations: int = _count("link lengths replaced by the median of the first seconds' tracked lengths")
 
     def counts(self) -> dict[str, int]:
