@@ -654,18 +654,24 @@ class ChainFilter:
             if x is None:
                 x, P = np.array(self.ukf.x), np.array(self.ukf.P)
             names = chain.dof_names
-            ang, vel = chain.angle_idx[limb], chain.vel_idx[limb]
-            x[ang[[names[i].endswith("_rotation") for i in limb]]] = 0.0
-            x[chain.angle_idx[k]] = bent
-            x[vel] = 0.0
-            rows = np.concatenate([ang, vel])
-            P[rows, :] = 0.0
-            P[:, rows] = 0.0
-            P[rows, rows] = 100.0 * self._q[rows]
-            self.counters.reanchors += 1
+            angles = np.where([names[i].endswith("_rotation") for i in limb], 0.0, x[chain.angle_idx[limb]])
+            angles[list(limb).index(k)] = bent
+            self._restart_limb(x, P, limb, angles)
         if x is not None:
             self._restore(x, P)
             self._segment_start = True  # not a Kalman update of the prediction: the smoother starts afresh here
+
+    def _restart_limb(self, x: np.ndarray, P: np.ndarray, limb: np.ndarray, angles: np.ndarray) -> None:
+        """Restart the DOFs ``limb`` of ``x`` and ``P`` in place (a re-anchor, counted): their angles
+        ``angles``, their angular velocities 0, their rows of P at their initial values, uncorrelated."""
+        ang, vel = self.chain.angle_idx[limb], self.chain.vel_idx[limb]
+        x[ang] = angles
+        x[vel] = 0.0
+        rows = np.concatenate([ang, vel])
+        P[rows, :] = 0.0
+        P[:, rows] = 0.0
+        P[rows, rows] = 100.0 * self._q[rows]
+        self.counters.reanchors += 1
 
     def _reanchor_lost_limbs(
         self, obs_pos: np.ndarray, obs_state: np.ndarray, mask: np.ndarray, update: _Update, positions: np.ndarray
@@ -715,14 +721,7 @@ class ChainFilter:
                 continue
             if P is None:
                 P = np.array(self.ukf.P)
-            ang, vel = chain.angle_idx[limb], chain.vel_idx[limb]
-            x[ang] = angles
-            x[vel] = 0.0
-            rows = np.concatenate([ang, vel])
-            P[rows, :] = 0.0
-            P[:, rows] = 0.0
-            P[rows, rows] = 100.0 * self._q[rows]
-            self.counters.reanchors += 1
+            self._restart_limb(x, P, limb, angles)
         self._any_lost = bool(self._lost.any())
         if P is None:
             return False
