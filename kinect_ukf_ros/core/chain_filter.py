@@ -367,11 +367,11 @@ class ChainFilter:
         # of them keeps the knee's prior (nothing else holds it then).
         joints = self.chain.joint_names
         self._hinge_priors = [
-            (prior.index(names.index(d)), np.array([joints.index(j) for j in js]))
+            (prior.index(names.index(d)), tuple(joints.index(j) for j in js))
             for d, js in OBSERVED_HINGES
             if d in names and names.index(d) in prior and all(j in joints for j in js)
         ]
-        self._prior_by_seen: dict[tuple, tuple] = {}  # hinges seen -> (idx, mean, var) of the prior applied
+        self._prior_by_seen: dict[int, tuple] = {}  # bits of the hinges seen -> (idx, mean, var) of the prior applied
         self._prior_idx = self.chain.angle_idx[prior]
         self._prior_mean = np.zeros(len(prior))
         self._prior_var = sd**2
@@ -379,12 +379,15 @@ class ChainFilter:
     def _prior_for(self, used: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The neutral-posture prior ``(idx, mean, var)`` for a frame that uses the joints ``used`` (a mask):
         without the hinges whose three joints are all used."""
-        seen = tuple(bool(used[js].all()) for _, js in self._hinge_priors)
+        seen = 0  # bit h: hinge h seen whole (a small int key: cheaper than a tuple per frame)
+        for h, (_, (a, b, c)) in enumerate(self._hinge_priors):
+            if used[a] and used[b] and used[c]:
+                seen |= 1 << h
         got = self._prior_by_seen.get(seen)
         if got is None:
             keep = np.ones(len(self._prior_idx), dtype=bool)
-            for (k, _), s in zip(self._hinge_priors, seen):
-                keep[k] = not s
+            for h, (k, _) in enumerate(self._hinge_priors):
+                keep[k] = not seen >> h & 1
             got = self._prior_by_seen[seen] = (
                 np.ascontiguousarray(self._prior_idx[keep]),
                 np.ascontiguousarray(self._prior_mean[keep]),
