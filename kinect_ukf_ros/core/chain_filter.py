@@ -121,8 +121,8 @@ _NOT_TRACKED, _INFERRED, _TRACKED = (
 )
 #: A limb (``LIMBS``) is lost when its middle or end joint is this far (m) from tracked joints that agree
 #: with its lengths for the profile's ``gate_max_frames`` (at 30 Hz) in a row, the time the gate gives a
-#: refused joint before it lets it pass; its fit must come this close (RMS distance of its joints, m) to be
-#: taken (``ChainFilter._reanchor_lost_limbs``).
+#: refused joint before it lets it pass; its fit must come this close (RMS over its joints' coordinates, m)
+#: to be taken (``ChainFilter._reanchor_lost_limbs``).
 LOST_LIMB_M = 0.15
 LOST_LIMB_FIT_M = 0.05
 #: The limbs re-anchored when lost, per side: (root, middle, end joint, a further joint the fit takes where

@@ -35,7 +35,7 @@ def fit_limb(
 
     Each start (angles of ``dofs``) is iterated by Gauss-Newton, within ``lo`` / ``hi`` (the DOFs'
     bounds, clipped after each step) where given. Returns ``(angles, rms_m)``: the start's result with
-    the smallest RMS distance of the joints from their observations.
+    the smallest RMS of the joints' coordinates from their observations.
     """
     idx = chain.angle_idx[dofs]
     obs = np.asarray(observed_m, dtype=float).reshape(-1)
