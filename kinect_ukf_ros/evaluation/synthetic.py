@@ -61,6 +61,17 @@ def posture(chain_name: str, seated: bool = False) -> np.ndarray:
     return a
 
 
+#: Where the synthetic recordings' spine_base stands (camera space, m).
+_ROOT_M = np.array([0.05, -0.35, 2.4])
+
+
+def _empty_frames(seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(times (n,), positions (n, 25, 3) all NaN, states (n, 25) all NOT_TRACKED)`` of ``seconds`` at 30 Hz,
+    for :func:`_chain_truth` to fill."""
+    n = int(round(seconds / FRAME_PERIOD_S))
+    return np.arange(n) * FRAME_PERIOD_S, np.full((n, N_JOINTS, 3), np.nan), np.zeros((n, N_JOINTS), dtype=np.int8)
+
+
 def _chain_truth(name: str, root, ang: np.ndarray, vel: np.ndarray, positions: np.ndarray, states: np.ndarray):
     """Chain ``name`` standing on ``root`` with the default link lengths and the angles ``ang`` (n, n_dof)
     and rates ``vel``: its true joint positions, written into ``positions`` (tracked in ``states``), and
@@ -88,12 +99,9 @@ def sinusoidal_recording(
     kept at zero tilt so the calibrated frames match the truth's. Not-tracked joints get
     NaN positions; inferred ones keep their noisy position."""
     rng = np.random.default_rng(seed)
-    n = int(round(seconds / FRAME_PERIOD_S))
-    t = np.arange(n) * FRAME_PERIOD_S
-    positions = np.full((n, N_JOINTS, 3), np.nan)
-    states = np.zeros((n, N_JOINTS), dtype=np.int8)
+    t, positions, states = _empty_frames(seconds)
     truth_p, truth_a, lengths = {}, {}, {}
-    root = np.array([0.05, -0.35, 2.4])
+    root = _ROOT_M
     for name in CHAIN_NAMES:
         chain = CHAINS[name]
         nd = len(chain.dof_names)
@@ -137,12 +145,10 @@ def random_acceleration_recording(
     stay still; white noise of ``noise_m`` SD on every coordinate of every joint, all tracked.
     """
     rng = np.random.default_rng(seed)
-    n = int(round(seconds / FRAME_PERIOD_S))
-    t = np.arange(n) * FRAME_PERIOD_S
-    positions = np.full((n, N_JOINTS, 3), np.nan)
-    states = np.zeros((n, N_JOINTS), dtype=np.int8)
+    t, positions, states = _empty_frames(seconds)
+    n = len(t)
     truth_p, truth_a, lengths = {}, {}, {}
-    root = np.array([0.05, -0.35, 2.4])
+    root = _ROOT_M
     wt = 2 * np.pi * natural_hz * FRAME_PERIOD_S
     for name in CHAIN_NAMES:
         chain = CHAINS[name]
