@@ -1,5 +1,5 @@
 """The neutral-posture prior leaves out a knee or elbow whose three joints the frame uses
-(core/chain_filter.py ``OBSERVED_HINGES``): the joints fix a hinge's angle, so the prior could only pull a
+(core/chain_filter.py ``ChainFilter._prior_for``): the joints fix a hinge's angle, so the prior could only pull a
 bent knee towards straight; a frame that misses one of them keeps it."""
 
 import numpy as np

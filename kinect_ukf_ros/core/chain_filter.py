@@ -146,12 +146,6 @@ TWIST_DOFS = (
     "sternoclavicular_left_rotation",
     "sternoclavicular_right_rotation",
 )
-#: The knees (DOF, its three joints): the distance of the outer two joints fixes a hinge's angle, so a frame
-#: that uses all three sees it and its neutral-posture prior is left out (see ``_set_noise``). Not the elbows:
-#: measured, simulated 8FUAG's elbow RMSE rose 2.3 -> 2.6 deg without their prior (docs/evaluation.md).
-OBSERVED_HINGES = tuple(
-    (f"knee_{side}_flexion", (f"hip_{side}", f"knee_{side}", f"ankle_{side}")) for side in ("left", "right")
-)
 
 
 class _Update(NamedTuple):
@@ -362,15 +356,12 @@ class ChainFilter:
                 for i in prior
             ]
         )
-        # A knee whose three joints the frame uses is seen: the prior would only pull it towards straight
-        # (noise-free simulated 8FUAG joints: the knee 1.2-1.9 deg low on average). A frame that misses one
-        # of them keeps the knee's prior (nothing else holds it then).
-        joints = self.chain.joint_names
-        self._hinge_priors = [
-            (prior.index(names.index(d)), tuple(joints.index(j) for j in js))
-            for d, js in OBSERVED_HINGES
-            if d in names and names.index(d) in prior and all(j in joints for j in js)
-        ]
+        # A knee (limits.HINGES, self._hinges) whose three joints the frame uses is seen: the distance of hip and
+        # ankle fixes a hinge's angle, and the prior would only pull it towards straight (noise-free simulated
+        # 8FUAG joints: the knee 1.2-1.9 deg low on average). A frame that misses one of them keeps the knee's
+        # prior (nothing else holds it then). Not the elbows: simulated 8FUAG's elbow RMSE rose 2.3 -> 2.6 deg
+        # without their prior (docs/evaluation.md).
+        self._hinge_priors = [(prior.index(k), joints) for k, joints, _ in self._hinges]
         self._prior_by_seen: dict[int, tuple] = {}  # bits of the hinges seen -> (idx, mean, var) of the prior applied
         self._prior_idx = self.chain.angle_idx[prior]
         self._prior_mean = np.zeros(len(prior))
@@ -862,7 +853,7 @@ class ChainFilter:
 
     def _outputs(self) -> tuple[np.ndarray, np.ndarray]:
         """``(positions (n_joints, 3), sd (n,))`` of the current state: its joints and its states' SDs."""
-        x = np.array(self.ukf.x)
+        x = np.ascontiguousarray(self.ukf.x, dtype=float)  # read only: no copy
         if _kernels is not None and self._fk_args is not None:  # the same numbers, one call
             return _kernels.outputs(x, np.ascontiguousarray(self.ukf.P, dtype=float), *self._fk_args)
         positions = forward_kinematics(self.chain, x, self._directions)

@@ -1,6 +1,6 @@
 """A limb's angles from its observed joints: the chain's own forward kinematics fitted by Gauss-Newton.
 
-Used to re-anchor a leg the filter has lost (``ChainFilter``): the rest of the state (root, the other
+Used to re-anchor a leg or an arm the filter has lost (``ChainFilter``): the rest of the state (root, the other
 limbs, the lengths) is held, and the limb's angles are the least-squares fit of its joints' positions,
 from each of a few starts, the best kept. Pure numpy on the chain's kinematics; no filter state.
 """
