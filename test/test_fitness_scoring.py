@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -282,3 +283,21 @@ def test_a_scorer_holds_at_most_max_span_and_ignores_the_rest():
     assert score.count == 1 and score.details["frames_ignored_after_max_span"] == len(samples) - len(scorer.t)
     scorer.reset()
     assert scorer.n_ignored == 0 and not scorer.t
+
+
+def test_a_scorer_holds_at_most_max_frames_however_close_the_stamps():
+    # A recording replayed at 10x is stamped as it is sent (300 frames per stamped second): the span alone
+    # would let the scorer hold ten times MAX_SPAN_S's frames; the frame bound keeps those of MAX_SPAN_S at 30 Hz.
+    scorer = make_scorer("30SCS")
+    scorer.MAX_SPAN_S, scorer.MAX_FRAMES = 40.0, 40 * 30 + 1
+    at_30_hz = chair_stand_samples([(2.0, 1.0, 0.5, 1.0)], n_s=60.0)
+    scorer.push_many(at_30_hz)
+    kept_at_30_hz = len(scorer.t)
+    assert kept_at_30_hz == sum(s.time_s <= 40.0 for s in at_30_hz) == scorer.MAX_FRAMES  # the same frames
+    scorer.reset()
+    replayed = [
+        dataclasses.replace(s, time_s=s.time_s / 10) for s in chair_stand_samples([(2.0, 1.0, 0.5, 1.0)], n_s=500.0)
+    ]
+    scorer.push_many(replayed)
+    assert len(scorer.t) == scorer.MAX_FRAMES and scorer.t[-1] < 4.1  # 4 stamped seconds, not 40
+    assert scorer.score().details["frames_ignored_after_max_span"] == len(replayed) - scorer.MAX_FRAMES

@@ -235,6 +235,11 @@ class FitnessScorer:
     #: from the first lift), and a live scorer left running must not grow without bound
     #: (docs/decisions.md). ``~/reset`` or an exercise change on the merger starts a new test.
     MAX_SPAN_S = 600.0
+    #: And at most this many frames (those of MAX_SPAN_S at 30 Hz, both ends counted), however close their
+    #: stamps: a recording replayed faster than real time is stamped as it is sent (a 10x replay sends 300
+    #: frames per stamped second), and the span alone would then let the scorer hold ten times as many
+    #: frames (docs/decisions.md). At 30 Hz the two bounds keep the same frames.
+    MAX_FRAMES = int(MAX_SPAN_S * FRAME_RATE_HZ) + 1
 
     def __init__(self) -> None:
         self.reset()
@@ -247,14 +252,16 @@ class FitnessScorer:
         self.baseline: dict | None = None
         self._baseline_buf: list[Sample] = []
         self.n_frames = 0
-        self.n_ignored = 0  # frames after MAX_SPAN_S
+        self.n_ignored = 0  # frames after MAX_SPAN_S or MAX_FRAMES
 
     # -- feeding -------------------------------------------------------------------------
     def push(self, sample: Sample) -> None:
         """Feed one frame (times increasing; an earlier or repeated time is ignored)."""
         if self.t and not sample.time_s > self.t[-1]:
             return
-        if self.t_first is not None and sample.time_s - self.t_first > self.MAX_SPAN_S:
+        if self.t_first is not None and (
+            sample.time_s - self.t_first > self.MAX_SPAN_S or self.n_frames >= self.MAX_FRAMES
+        ):
             self.n_ignored += 1
             return
         self.n_frames += 1
