@@ -312,6 +312,56 @@ def test_own_cloud_layout_decodes_as_the_general_reader_does():
             assert x.positions_m.dtype == y.positions_m.dtype and x.states.dtype == y.states.dtype
 
 
+def test_one_whole_body_decodes_as_the_general_reader_does():
+    """The usual frame (one body, every joint with a position) takes the own layout's shortcut
+    (``body_points._whole_body``); it gives the general, field-by-field path's frame, states out of range and
+    NaN orientations included, with arrays the caller may write."""
+    from types import SimpleNamespace as F
+
+    from kinect_ukf_ros.io import body_points
+
+    own = [F(name=n, offset=o, datatype=t) for n, o, t in body_points.FIELDS]
+    rng = np.random.default_rng(11)
+    stamp = F(sec=3, nanosec=4)
+    for k in range(40):
+        frame = make_frame(seed=100 + k, n_bodies=1)
+        frame.bodies[0].orientations_wxyz[rng.random(25) < 0.2, rng.integers(4)] = np.nan
+        data = bytearray(body_points.points_from_frame(frame, [k % 6]).tobytes())
+        raw = np.frombuffer(data, np.uint8).reshape(-1, 72)
+        raw[rng.random(25) < 0.1, 65] = 9  # no state
+        cols = body_points._own_columns(np.frombuffer(bytes(data), np.uint8), 25)
+        assert body_points._whole_body(*cols) is not None  # the shortcut is what is tested here
+        a = body_points.frame_from_cloud_fields(own, bytes(data), 25, 1, 72, False, stamp, "cam", 5)
+        b = body_points.frame_from_cloud_fields(own[::-1], bytes(data), 25, 1, 72, False, stamp, "cam", 5)
+        assert (a.stamp_ns, a.frame.time_s, a.body_indices, a.dropped_unknown_id, a.dropped_non_finite) == (
+            b.stamp_ns,
+            b.frame.time_s,
+            b.body_indices,
+            b.dropped_unknown_id,
+            b.dropped_non_finite,
+        )
+        assert a.body_indices == [k % 6]
+        (x,), (y,) = a.frame.bodies, b.frame.bodies
+        _bodies_equal(x, y)
+        assert x.positions_m.dtype == y.positions_m.dtype and x.states.dtype == y.states.dtype
+        for arr in (x.positions_m, x.states, x.orientations_wxyz):
+            assert arr.flags.writeable
+    # Not one whole body: a joint without a position, two bodies, a joint twice
+    frame = make_frame(seed=7, n_bodies=1)
+    cols = body_points._own_columns(np.frombuffer(body_points.points_from_frame(frame).tobytes(), np.uint8), 25)
+    pos, joint, slot, tid, quat, state = cols
+    assert body_points._whole_body(*cols) is not None
+    inf = pos.copy()
+    inf[3, 0] = np.inf
+    assert body_points._whole_body(inf, joint, slot, tid, quat, state) is None
+    other = tid.copy()
+    other[5] += 1
+    assert body_points._whole_body(pos, joint, slot, other, quat, state) is None
+    twice = joint.copy()
+    twice[1] = twice[0]
+    assert body_points._whole_body(pos, twice, slot, tid, quat, state) is None
+
+
 def test_empty_cloud_carries_the_stamp():
     from kinect_ukf_ros.core.skeleton import Frame
     from kinect_ukf_ros.ros import conversions as conv

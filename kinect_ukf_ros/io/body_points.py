@@ -282,6 +282,9 @@ def frame_from_points_dtype(
         raise CloudLayoutError(f"PointCloud2 of {n} points of {dtype.itemsize} bytes holds only {buf.size} bytes")
     if dtype is POINT_DTYPE:
         pos, joint, slot, tid, quat, state = _own_columns(buf, n)
+        body = _whole_body(pos, joint, slot, tid, quat, state)
+        if body is not None:  # the usual frame: the same Frame, without the general path's masks
+            return _decoded(stamp, frame_id, origin_ns, [body], [int(slot[0])], 0, 0)
     else:
         pos, joint, slot, tid, quat, state = _columns(buf, n, dtype)
     known = joint < N_JOINTS
@@ -303,6 +306,10 @@ def frame_from_points_dtype(
             body.states[j] = s_use[sel]
             bodies.append(body)
             slots.append(int(b_slot))
+    return _decoded(stamp, frame_id, origin_ns, bodies, slots, int((~known).sum()), int((known & ~finite).sum()))
+
+
+def _decoded(stamp, frame_id, origin_ns, bodies, slots, unknown: int, non_finite: int) -> DecodedFrame:
     stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
     frame = Frame(time_s=(stamp_ns - origin_ns) * 1e-9, bodies=bodies)
     return DecodedFrame(
@@ -311,7 +318,23 @@ def frame_from_points_dtype(
         frame_id=frame_id,
         frame=frame,
         body_indices=slots,
-        dropped_unknown_id=int((~known).sum()),
-        dropped_non_finite=int((known & ~finite).sum()),
+        dropped_unknown_id=unknown,
+        dropped_non_finite=non_finite,
         axes="kinect_v2",
     )
+
+
+def _whole_body(pos, joint, slot, tid, quat, state) -> Body | None:
+    """The one Body of points that are every joint once, in index order, of one body (one slot, one id), all
+    with finite positions: this package's driver's frame with one person whose joints all have a position.
+    Its arrays are what :func:`frame_from_points_dtype`'s general path builds for them (``quat`` and
+    ``state`` are fresh arrays already); None for any other points."""
+    if not (
+        len(joint) == N_JOINTS
+        and (joint == _JOINT_INDEX_U8).all()
+        and (slot == slot[0]).all()
+        and (tid == tid[0]).all()
+        and np.isfinite(pos).all()
+    ):
+        return None
+    return Body(tracking_id=int(tid[0]), positions_m=pos.copy(), states=state, orientations_wxyz=quat)
