@@ -201,10 +201,15 @@ def _own_columns(buf: np.ndarray, n: int) -> tuple:
     return slots[:, :3], small[:, 64], small[:, 66], raw.view("<i8").reshape(n, 9)[:, 7], quat, state
 
 
+def _one_body(slot: np.ndarray, tid: np.ndarray) -> bool:
+    """Whether non-empty points ``slot``/``tid`` are all of one body (one slot, one tracking id)."""
+    return bool((slot == slot[0]).all() and (tid == tid[0]).all())
+
+
 def _body_groups(slot: np.ndarray, tid: np.ndarray) -> list[tuple[Any, Any, Any]]:
     """``(body slot, tracking id, selection of its points)`` of each body in non-empty ``slot``/``tid``, by
     slot, then id: a few bodies, one pass each, not one per point (one body, the usual frame: no sort)."""
-    if (slot == slot[0]).all() and (tid == tid[0]).all():
+    if _one_body(slot, tid):
         return [(slot[0], tid[0], slice(None))]
     groups = []
     for b_slot in np.unique(slot):
@@ -330,11 +335,7 @@ def _whole_body(pos, joint, slot, tid, quat, state) -> Body | None:
     Its arrays are what :func:`frame_from_points_dtype`'s general path builds for them (``quat`` and
     ``state`` are fresh arrays already); None for any other points."""
     if not (
-        len(joint) == N_JOINTS
-        and (joint == _JOINT_INDEX_U8).all()
-        and (slot == slot[0]).all()
-        and (tid == tid[0]).all()
-        and np.isfinite(pos).all()
+        len(joint) == N_JOINTS and (joint == _JOINT_INDEX_U8).all() and _one_body(slot, tid) and np.isfinite(pos).all()
     ):
         return None
     return Body(tracking_id=int(tid[0]), positions_m=pos.copy(), states=state, orientations_wxyz=quat)
