@@ -114,6 +114,15 @@ def test_tune_command_writes_a_profiles_file_that_filter_and_evaluate_take(tmp_p
         == 2
     )
     assert "initial_posture" in capsys.readouterr().err
+    # The simulated tables take the file too: its tuned 30SCS gives other UKF figures than the shipped one.
+    sim = ["evaluate", "--exercise", "30SCS", "--seeds", "1", "--seconds", "4", "--json"]
+    assert main(sim + ["--profiles-file", str(out)]) == 0
+    tuned = json.loads(capsys.readouterr().out)["30SCS"]["ukf"]
+    assert main(sim) == 0
+    shipped = json.loads(capsys.readouterr().out)["30SCS"]["ukf"]
+    assert tuned["rmse_mm"] != shipped["rmse_mm"]
+    assert main(sim + ["--profiles-file", str(bad)]) == 2
+    assert "initial_posture" in capsys.readouterr().err
 
 
 def test_em_recovers_a_known_velocity_variance():

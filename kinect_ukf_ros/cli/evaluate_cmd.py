@@ -123,8 +123,8 @@ def register(subparsers) -> None:
         type=Path,
         metavar="YAML",
         default=None,
-        help="with --recordings or --uiprmd: take the profiles from this file (e.g. one written by "
-        "kinect-ukf tune) instead of config/profiles.yaml",
+        help="take the UKF's profiles from this file (e.g. one written by kinect-ukf tune) instead of "
+        "config/profiles.yaml: in the simulated tables, with --recordings and with --uiprmd",
     )
     p.add_argument(
         "--jobs",
@@ -150,9 +150,11 @@ def evaluate(
     full=False,
     fps=None,
     smooth=False,
+    profiles_file=None,
 ) -> dict:
     """``{exercise: {method: averaged metrics}}`` over ``seeds``; with ``fps`` (rates in Hz),
-    ``{"<exercise> @<fps> Hz": ...}`` for every exercise and rate (``simulate.at_rate``)."""
+    ``{"<exercise> @<fps> Hz": ...}`` for every exercise and rate (``simulate.at_rate``); the UKF's
+    profiles from ``profiles_file`` where given, else config/profiles.yaml."""
     from ..evaluation.compare import ABLATIONS, METHODS, SMOOTHED, average, evaluate_simulation
     from ..evaluation.corruption import CorruptionConfig
     from ..evaluation.simulate import at_rate, simulate
@@ -174,7 +176,10 @@ def evaluate(
             for rate in rates:
                 runs[rate].append(
                     evaluate_simulation(
-                        sim if rate is None else at_rate(sim, rate), methods, velocity_scales=velocity_scales
+                        sim if rate is None else at_rate(sim, rate),
+                        methods,
+                        velocity_scales=velocity_scales,
+                        profiles_file=profiles_file,
                     )
                 )
             if progress:
@@ -853,6 +858,11 @@ def run(args) -> int:
         if not args.json:
             print(f"  {ex} seed {seed} done", file=sys.stderr)
 
+    if args.profiles_file is not None:
+        from ..config import load_profile
+
+        for ex in args.exercise:
+            load_profile(ex, args.profiles_file)  # a bad file or a missing exercise: one line, before any work
     if args.fps:
         from ..evaluation.simulate import frames_per_kept_frame
 
@@ -870,6 +880,7 @@ def run(args) -> int:
         full=args.full,
         fps=args.fps,
         smooth=args.smooth,
+        profiles_file=args.profiles_file,
     )
     if args.json:
         from ..io.json_safe import json_safe
@@ -878,9 +889,10 @@ def run(args) -> int:
     else:
         from ..config import load_profile
 
-        units = getattr(load_profile(args.exercise[0]), "velocity_units", None)
+        units = getattr(load_profile(args.exercise[0], args.profiles_file), "velocity_units", None)
+        source = "config/profiles.yaml" if args.profiles_file is None else str(args.profiles_file)
         print(
-            f"ukf: the paper's profile of each exercise (config/profiles.yaml"
+            f"ukf: {'the paper' if args.profiles_file is None else 'the file'}'s profile of each exercise ({source}"
             f"{', velocity variances read ' + units.replace('_', ' ') if units else ''})"
         )
         print(

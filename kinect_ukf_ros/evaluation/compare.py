@@ -118,15 +118,15 @@ def robustness_stats(result) -> dict:
     return {"gated_fraction": gated / max(offered, 1), "out_of_range_frames": int(outside.sum())}
 
 
-def scaled_profile(exercise: str, velocity_variance_scale: float) -> dict:
-    """The paper's profile of ``exercise`` with every velocity and angular-velocity
+def scaled_profile(exercise: str, velocity_variance_scale: float, profiles_file=None) -> dict:
+    """The paper's profile of ``exercise`` (or ``profiles_file``'s) with every velocity and angular-velocity
     variance (both chains) multiplied by ``velocity_variance_scale``: a suggestion to try,
     not a default."""
     import copy
 
     from ..config import load_profiles
 
-    prof = copy.deepcopy(load_profiles()[exercise])
+    prof = copy.deepcopy(load_profiles(profiles_file)[exercise])
     prof["name"] = f"{exercise}_velx{velocity_variance_scale:g}"
     for chain in ("lower", "upper"):
         for key in prof[chain]:
@@ -136,7 +136,7 @@ def scaled_profile(exercise: str, velocity_variance_scale: float) -> dict:
 
 
 def evaluate_simulation(
-    sim: Simulation, methods=METHODS, parallel: bool = False, velocity_scales=()
+    sim: Simulation, methods=METHODS, parallel: bool = False, velocity_scales=(), profiles_file=None
 ) -> dict[str, dict]:
     """Metrics of every method on one simulation: ``{method: metrics.summarise(...)}``.
 
@@ -146,8 +146,11 @@ def evaluate_simulation(
     same geometry on the true positions. ``*_geom_rmse_deg`` are the geometric ones for
     every method (the UKF's from its filtered positions).
 
-    ``velocity_scales``: extra UKF runs ``ukf_velx<K>`` with :func:`scaled_profile`.
+    ``velocity_scales``: extra UKF runs ``ukf_velx<K>`` with :func:`scaled_profile`. ``profiles_file``: the
+    UKF's profile of the exercise from that file instead of config/profiles.yaml (a site's or a tuned one).
     """
+    from ..config import load_profile
+
     obs = sim.observed
     idx = obs.frame_index
     truth_m = sim.truth.positions_m[idx]
@@ -160,7 +163,10 @@ def evaluate_simulation(
     out: dict[str, dict] = {}
     for method, scale in runs:
         if method.startswith("ukf"):
-            profile = scaled_profile(sim.exercise, scale) if scale is not None else None
+            if scale is not None:
+                profile = scaled_profile(sim.exercise, scale, profiles_file)
+            else:
+                profile = None if profiles_file is None else load_profile(sim.exercise, profiles_file)
             engine = UKF_ENGINES.get(method, "structured")
             est, dof = run_ukf(
                 sim,
