@@ -71,11 +71,14 @@ def main(argv: list[str] | None = None) -> int:
         for _, proc in nodes:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + a.stop_timeout_s
+        sent = time.monotonic()
+        deadline = sent + a.stop_timeout_s
         hung = []
+        exit_s = {}
         for n, proc in nodes:
             try:
                 proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                exit_s[n] = time.monotonic() - sent
             except subprocess.TimeoutExpired:
                 hung.append((n, proc))
         for _, proc in hung:
@@ -88,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
                 proc.wait()
         probe.close()
         codes = {n: proc.returncode for n, proc in nodes}
-        line = f"run {run}: {len(js)} joint_states, exit codes {codes}"
+        # Exit times are upper bounds for all but the first node waited on (each wait starts after the last).
+        slowest = max(exit_s.values(), default=0.0)
+        line = f"run {run}: {len(js)} joint_states, exit codes {codes}, all exited by {slowest:.2f} s"
         if hung:
             hung_runs += 1
             line += f"; HUNG after SIGINT: {', '.join(n for n, _ in hung)} (stacks in {logs})"
