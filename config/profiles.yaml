@@ -61,6 +61,11 @@
 #                            on the pelvis's flexion axis, so the lower chain's joints barely see its tilt,
 #                            and hip flexion absorbed it (simulated chair stand: pelvis -47 deg for a true
 #                            -7, hip flexion 36 deg for a true 81, the leg positions right all along).
+#   pelvis_tilt_trunk_share  (optional, 0 to 1, default 0) that prior's mean on pelvis flexion is this share of
+#                            the frame's trunk lean (spine_base -> spine_mid from the vertical) instead of
+#                            upright: the pelvis tilts forward with the trunk, which the legs' joints cannot
+#                            show. 0.5: UI-PRMD hip flexion nearer Vicon's Plug-in Gait (deep squat RMSE
+#                            13.8 -> 11.0 deg, sit to stand 14.1 -> 9.0; docs/evaluation.md).
 #   gate_length_m            (optional, default 0.10) a joint whose observed links differ from their calibrated
 #                            lengths by more than this (m) is an outlier whatever the covariance says: its
 #                            observation variance becomes at least its length error squared for that frame
@@ -93,6 +98,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    pelvis_tilt_trunk_share: 0.5
     twist_prior_sd_rad: 0.35
     joint_variance_scale: {ankle: 10.0, foot: 10.0}
     gate_chi2: 16.27
@@ -135,6 +141,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    pelvis_tilt_trunk_share: 0.5
     twist_prior_sd_rad: 0.35
     joint_variance_scale: {ankle: 10.0, foot: 10.0}
     gate_chi2: 16.27
@@ -177,6 +184,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    pelvis_tilt_trunk_share: 0.5
     twist_prior_sd_rad: 0.35
     gate_length_m: 0.15  # seated calibration: standing, the legs' links read 2-3 cm longer (see header)
     gate_chi2: 16.27
@@ -219,6 +227,7 @@ profiles:
     reinit_after_s: 0.5
     angle_prior_sd_rad: 1.0
     pelvis_tilt_prior_sd_rad: 0.15
+    pelvis_tilt_trunk_share: 0.5
     twist_prior_sd_rad: 0.35
     joint_variance_scale: {ankle: 10.0, foot: 10.0}
     gate_chi2: 16.27

@@ -63,6 +63,7 @@ Why each of these is as it is, with its measurement: docs/decisions.md.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -113,6 +114,7 @@ ENGINES: dict[str, Callable[[Chain, np.ndarray, np.ndarray, int], Engine]] = {
 }
 
 ROOT = JOINT_INDEX["spine_base"]
+_SPINE_MID = JOINT_INDEX["spine_mid"]
 #: The tracking states as plain ints (an enum member's attribute look-up is a Python call per frame).
 _NOT_TRACKED, _INFERRED, _TRACKED = (
     int(TrackingState.NOT_TRACKED),
@@ -366,6 +368,13 @@ class ChainFilter:
         self._prior_idx = self.chain.angle_idx[prior]
         self._prior_mean = np.zeros(len(prior))
         self._prior_var = sd**2
+        # The pelvis tilt's prior follows a share of the trunk's lean (lumbopelvic rhythm: the pelvis tilts
+        # forward with the trunk), which the frame's spine_base -> spine_mid shows and the chain's joints do
+        # not; upright where that share is 0 or the frame lacks either joint (_trunk_lean).
+        share = self.profile.pelvis_tilt_trunk_share
+        self._trunk_share = share if share > 0.0 and "pelvis_flexion" in names else 0.0
+        self._tilt_prior_pos = prior.index(names.index("pelvis_flexion")) if self._trunk_share else -1
+        self._trunk_tilt: float | None = None
 
     def _prior_for(self, used: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The neutral-posture prior ``(idx, mean, var)`` for a frame that uses the joints ``used`` (a mask):
@@ -384,7 +393,24 @@ class ChainFilter:
                 np.ascontiguousarray(self._prior_mean[keep]),
                 np.ascontiguousarray(self._prior_var[keep]),
             )
+        if self._trunk_share:  # this frame's tilt mean, written into the cached array (the pelvis is never a hinge)
+            tilt = self._trunk_tilt
+            got[1][self._tilt_prior_pos] = 0.0 if tilt is None else self._trunk_share * tilt
         return got
+
+    def _trunk_lean(self, positions_m: np.ndarray, states: np.ndarray) -> float | None:
+        """The trunk's forward lean (rad, the pelvis_flexion sense: forward positive, about the camera's x
+        as the root's flexion is) from this frame's spine_base -> spine_mid, or None without both joints."""
+        if not self._trunk_share or states[_SPINE_MID] <= _NOT_TRACKED or states[ROOT] <= _NOT_TRACKED:
+            return None
+        _, my, mz = positions_m[_SPINE_MID].tolist()  # plain floats: a few numpy scalar operations cost more
+        _, by, bz = positions_m[ROOT].tolist()
+        dy, dz = my - by, mz - bz
+        if not (dy > 0.0 and math.isfinite(dy) and math.isfinite(dz)):  # NaN fails dy > 0 too
+            return None
+        # The pelvis frame's up axis is (sin a, cos a cos f, -cos a sin f) for flexion f and abduction a
+        # (chains.MIDLINE signs), whatever the heading: f = atan2(-u_z, u_y) of the trunk's direction u.
+        return math.atan2(-dz, dy)
 
     def _start(self) -> list[StepResult]:
         buf = self._buffer
@@ -543,6 +569,7 @@ class ChainFilter:
         update, diverged = _Update(), False
         if usable:
             self._last_seen = time_s
+            self._trunk_tilt = self._trunk_lean(positions_m, states)
             update = self._update(obs_pos, obs_state, mask)
             settled = self._updates_since_init > self.calibration_frames
             bad = settled and screening.diverging(update.n_used, update.n_gated, update.nis)

@@ -102,6 +102,9 @@ class Profile:
     gate_length_m : float
         A link whose observed length is this far (m) from its calibrated length marks its
         joints as outliers (``ChainFilter._length_outliers``).
+    pelvis_tilt_trunk_share : float
+        The pelvis tilt prior's mean, as a share of the frame's trunk lean (spine_base -> spine_mid
+        from the vertical); 0: upright, as the prior was before this key (see ``chain_filter``).
     """
 
     name: str
@@ -121,6 +124,7 @@ class Profile:
     velocity_units: str = "per_frame"
     joint_variance_scale: Mapping[str, float] = field(default_factory=dict)
     gate_length_m: float = 0.10
+    pelvis_tilt_trunk_share: float = 0.0
 
     def observation_scale(self, chain: Chain) -> np.ndarray:
         """Per-joint multiplier of the observation variance, in ``chain.joint_names`` order (n_joints,):
@@ -160,6 +164,7 @@ class Profile:
             "divergence_frames": self.divergence_frames,
             "gate_max_frames": self.gate_max_frames,
             "gate_length_m": self.gate_length_m,
+            "pelvis_tilt_trunk_share": self.pelvis_tilt_trunk_share,
             "velocity_units": self.velocity_units,
         }
         if self.joint_variance_scale:
@@ -266,6 +271,16 @@ def _positive(name: str, key: str, value: Any) -> float:
     return value
 
 
+def _share(name: str, key: str, value: Any) -> float:
+    """A fraction from 0 to 1 (a number; NaN, inf or True is a ProfileError)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProfileError(f"profile {name!r}: {key} must be a number, got {value!r}")
+    value = float(value)
+    if not 0.0 <= value <= 1.0:
+        raise ProfileError(f"profile {name!r}: {key} must be from 0 to 1, got {value!r}")
+    return value
+
+
 #: Largest frame count a profile may give (one hour at 30 Hz): beyond it a calibration window
 #: would buffer frames without end.
 MAX_FRAME_COUNT = 108_000
@@ -305,6 +320,7 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
     for key, default in (("calibration_frames", 30), ("divergence_frames", 10), ("gate_max_frames", 5)):
         ints[key] = _count(name, key, d.get(key, default))
     gate_length = _positive(name, "gate_length_m", d.get("gate_length_m", 0.10))
+    trunk_share = _share(name, "pelvis_tilt_trunk_share", d.get("pelvis_tilt_trunk_share", 0.0))
     scale = d.get("joint_variance_scale", {}) or {}
     if not isinstance(scale, Mapping):
         raise ProfileError(f"profile {name!r}: joint_variance_scale must be a mapping of joint kind to a number")
@@ -336,6 +352,7 @@ def profile_from_dict(name: str, d: Mapping[str, Any]) -> Profile:
         divergence_frames=ints["divergence_frames"],
         gate_max_frames=ints["gate_max_frames"],
         gate_length_m=gate_length,
+        pelvis_tilt_trunk_share=trunk_share,
         variances=variances,
         description=str(d.get("description", "")),
         velocity_units=units,
