@@ -18,9 +18,10 @@ by sample), as pure functions over arrays:
 Angle definitions (docs/evaluation.md says more): Plug-in Gait's hip flexion is the thigh
 against the pelvis, whose tilt Vicon measures; the Kinect's raw hip angle here is the thigh
 against the trunk line spine_base -> spine_mid (``metrics.geometric_angles_rad``), and the
-filter's ``hip_<side>_flexion`` is the thigh against its pelvis frame, whose own tilt is held
-near upright by a prior (the joints barely see it). Knee flexion means the same in all three
-(0 straight, positive flexed), up to where each system puts the joint centres.
+filter's ``hip_<side>_flexion`` is the thigh against its pelvis frame, whose own tilt (which the
+joints barely see) a prior holds near a share of the trunk's lean (``pelvis_tilt_trunk_share``).
+Knee flexion means the same in all three (0 straight, positive flexed), up to where each system
+puts the joint centres.
 """
 
 from __future__ import annotations
