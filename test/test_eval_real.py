@@ -153,7 +153,10 @@ def test_evaluate_recordings_json_and_a_bad_recording(tmp_path, capsys):
     code = main(["evaluate", "--recordings", str(tmp_path), "--exercise", "30SCS", "--json"])
     out, err = capsys.readouterr()
     assert code == 1
-    assert err.strip() == f"kinect-ukf: error: {broken / 'JointPosition9.csv'}: no such file or folder"
+    assert err.strip() == (
+        f"kinect-ukf: error: {broken / 'JointPosition9.csv'}: no such file or folder: "
+        "the KIMORE recording's TimeStamp9.csv is there without its joint positions"
+    )
     data = json.loads(out)
     assert sorted(data["recordings"]) == ["a/Raw/JointPosition1.csv", "b/Raw/JointPosition1.csv"]
     rep = data["recordings"]["a/Raw/JointPosition1.csv"]

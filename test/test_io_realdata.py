@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import gzip
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from kinect_ukf_ros.cli import main
 from kinect_ukf_ros.core.errors import UserError
 from kinect_ukf_ros.core.skeleton import JOINT_INDEX, N_JOINTS
 from kinect_ukf_ros.io import (
@@ -16,6 +18,7 @@ from kinect_ukf_ros.io import (
     FORMAT_UIPRMD,
     detect_format,
     find_recordings,
+    list_recordings,
     read_recording,
     uiprmd,
 )
@@ -135,8 +138,27 @@ def test_kimore_folder_with_two_recordings_or_a_missing_position_file(tmp_path):
         folder / "JointPosition011214_104211.csv",
         folder / "JointPosition011214_104999.csv",
     ]
-    with pytest.raises(UserError, match="JointPosition011214_104999.csv: no such file"):
+    with pytest.raises(UserError, match="JointPosition011214_104999.csv: no such file") as err:
         read_recording(folder / "JointPosition011214_104999.csv")
+    # It says why the file was looked for: its partners are there.
+    assert str(err.value).endswith(
+        "the KIMORE recording's TimeStamp011214_104999.csv and JointOrientation011214_104999.csv "
+        "are there without its joint positions"
+    )
+    # A folder run over it: that recording fails with the same line, the other is filtered.
+    out = tmp_path / "out"
+    assert main(["filter", str(folder), "--exercise", "30SCS", "-o", str(out)]) == 1
+    manifest = json.loads((out / "kinect-ukf-manifest.json").read_text())
+    failed = [e for e in manifest["files"] if e["status"] == "failed"]
+    assert [e["error"] for e in failed] == [str(err.value)]
+
+
+def test_a_folder_whose_recordings_lie_in_sub_folders_says_where(tmp_path):
+    folder, _, _ = kimore_folder(tmp_path / "E_ID1" / "Es5" / "Raw")
+    with pytest.raises(UserError) as err:
+        list_recordings(tmp_path / "E_ID1")
+    assert str(err.value).startswith(f"{tmp_path / 'E_ID1'}: folder with no recordings")
+    assert f"1 of its sub-folders holds some (e.g. {folder})" in str(err.value)
 
 
 def test_find_recordings_skips_partners_and_outputs(tmp_path):
@@ -245,8 +267,11 @@ def test_shared_kimore_squats_read():
 @pytest.mark.skipif(not KIMORE.is_dir(), reason="shared KIMORE data absent")
 def test_shared_kimore_incomplete_folder_is_one_line():
     missing = [p for p in find_recordings([KIMORE]) if not p.is_file()]
+    if not missing:  # here: NE_ID11's Es5, its TimeStamp and JointOrientation files only
+        pytest.skip("no incomplete KIMORE recording in the shared data")
     for path in missing:
-        assert error_of(path) == f"{path}: no such file or folder"
+        assert error_of(path).startswith(f"{path}: no such file or folder: the KIMORE recording's TimeStamp")
+        assert "\n" not in error_of(path)
 
 
 @pytest.mark.skipif(not UIPRMD.is_dir(), reason="shared UI-PRMD data absent")

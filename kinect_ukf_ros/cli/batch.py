@@ -40,7 +40,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..core.errors import UserError
-from ..io import FILTERED_SUFFIX, list_recordings
+from ..io import FILTERED_SUFFIX, kimore, list_recordings
 from ..io.json_safe import json_safe
 from ..io.manifest import (
     MANIFEST_NAME,
@@ -408,7 +408,11 @@ def run_folder(args: argparse.Namespace, tty: bool, options: dict) -> int:
                 "error": None,
             }
             try:
+                kimore.check_position_file(inp)  # a listed KIMORE recording without its positions: say so
                 stamps[i] = file_stamp(inp)
+            except UserError as exc:
+                entries.append(entry | {"status": "failed", "error": str(exc)})
+                continue
             except OSError as exc:
                 entries.append(entry | {"status": "failed", "error": f"{inp}: {describe_os_error(exc)}"})
                 continue

@@ -136,6 +136,7 @@ def read_recording(path: Path | str, topic: str | None = None, convention: str |
             raise file_error(path, f"{option} is for ROS 2 bags, and this is not one")
     if path.is_dir() and kimore.position_files(path):
         path = kimore.position_file_of(path)
+    kimore.check_position_file(path)
     text = _gunzipped(path)
     if text is not None:
         return _PARSERS[detect_format(path, text)](path, text)
@@ -173,8 +174,17 @@ def list_recordings(folder: Path | str) -> list[Path]:
         raise file_error(folder, "no such folder")
     found = _recordings_in(folder)
     if not found:
+        below = [d for d in sorted(folder.rglob("*")) if d.is_dir() and _recordings_in(d)]
+        hint = (
+            f"; {len(below)} of its sub-folders {'holds' if len(below) == 1 else 'hold'} some (e.g. {below[0]}): "
+            "a folder run takes one folder's "
+            "files, `kinect-ukf evaluate --recordings` searches sub-folders"
+            if below
+            else ""
+        )
         raise file_error(
-            folder, "folder with no recordings (no " + ", ".join("*" + s for s in RECORDING_SUFFIXES) + " files)"
+            folder,
+            "folder with no recordings (no " + ", ".join("*" + s for s in RECORDING_SUFFIXES) + " files)" + hint,
         )
     return found
 

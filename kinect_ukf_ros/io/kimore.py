@@ -99,6 +99,20 @@ def _partner(path: Path, prefix: str) -> Path:
     return path.with_name(prefix + path.name[len(POSITION_PREFIX) :])
 
 
+def check_position_file(path: Path) -> None:
+    """A missing ``JointPosition<stamp>.csv`` whose partners are there (a folder listing names such a
+    recording, :func:`position_files`): one line that says so rather than a bare "no such file"."""
+    if suffix_of(path) is None or path.exists():
+        return
+    partners = [p.name for p in (_partner(path, TIME_PREFIX), _partner(path, ORIENTATION_PREFIX)) if p.is_file()]
+    if partners:
+        raise file_error(
+            path,
+            f"no such file or folder: the KIMORE recording's {' and '.join(partners)} "
+            f"{'is' if len(partners) == 1 else 'are'} there without its joint positions",
+        )
+
+
 def _check_count(path: Path, numbers: list[int], n_frames: int, position_path: Path) -> None:
     if len(numbers) != n_frames:
         line = numbers[min(len(numbers), n_frames) - 1] if len(numbers) > n_frames else None
