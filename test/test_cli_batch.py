@@ -76,6 +76,34 @@ def outputs_whole(out: Path, names) -> None:
     assert [p.name for p in out.iterdir() if p.name.endswith(".tmp")] == []
 
 
+def test_recursive_mirrors_sub_folders_keys_the_manifest_by_place_and_resumes(tmp_path, capsys):
+    """A dataset in folders (KIMORE's person/exercise/Raw): without --recursive a folder with none of its
+    own is one line that says where they are; with it, each output lands in the input's sub-folder, two
+    inputs of one name in different sub-folders stay apart, and a second run skips them all."""
+    inputs, out = tmp_path / "in", tmp_path / "out"
+    for sub in ("p1/Es5", "p2/Es5", "p2"):
+        (inputs / sub).mkdir(parents=True, exist_ok=True)
+    short_copy(inputs / "p1" / "Es5", "take.csv"), short_copy(inputs / "p2" / "Es5", "take.csv", 30)
+    short_copy(inputs / "p2", "other.csv", 35)
+    args = ["filter", str(inputs), "--exercise", "US", "-o", str(out), "--jobs", "1"]
+    assert main(args) == 2
+    assert f"3 of its sub-folders hold some (e.g. {inputs / 'p1' / 'Es5'}): add --recursive" in capsys.readouterr().err
+    assert not out.exists()
+
+    assert main(args + ["--recursive"]) == 0
+    run, files = manifest(out)
+    assert {n: (e["output"], e["status"], e["frames"]) for n, e in files.items()} == {
+        "p1/Es5/take.csv": ("p1/Es5/take_filtered.csv", "done", 40),
+        "p2/other.csv": ("p2/other_filtered.csv", "done", 35),
+        "p2/Es5/take.csv": ("p2/Es5/take_filtered.csv", "done", 30),
+    }
+    assert len(read_filtered_csv(out / "p2" / "Es5" / "take_filtered.csv")[1]) == 30
+    capsys.readouterr()
+    assert main(args + ["--recursive"]) == 0
+    assert set(statuses(out).values()) == {"skipped"}
+    assert "filtered 0 of 3 recordings" in capsys.readouterr().out
+
+
 def test_resume_skips_complete_outputs_and_redoes_the_rest(tmp_path, capsys):
     inputs, out = tmp_path / "in", tmp_path / "out"
     inputs.mkdir()

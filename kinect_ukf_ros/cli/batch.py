@@ -382,11 +382,17 @@ def run_folder(args: argparse.Namespace, tty: bool, options: dict) -> int:
     ``options`` are :func:`.filter_cmd.filter_file`'s keyword arguments for every file (the
     exercise included), the same on each worker.
     """
-    inputs = list_recordings(args.input)
+    root = Path(args.input)
+    inputs = list_recordings(root, recursive=getattr(args, "recursive", False))
     out_dir: Path = output_folder(args.output, inputs)
-    outputs = [out_dir / f"{p.stem}{FILTERED_SUFFIX}" for p in inputs]
+    # Each input's place under the input folder names it in the manifest and places its output under
+    # OUT/ (a flat run: the file name, as before --recursive).
+    places = [p.relative_to(root) for p in inputs]
+    outputs = [out_dir / rel.parent / f"{p.stem}{FILTERED_SUFFIX}" for p, rel in zip(inputs, places)]
     manifest_path = out_dir / MANIFEST_NAME
     distinct_outputs(outputs + [manifest_path])
+    for sub in sorted({o.parent for o in outputs} - {out_dir}):
+        output_folder(sub, inputs)
     for out in outputs + [manifest_path]:
         output_file(out, inputs)
     readable, key = settings(options)
@@ -395,13 +401,16 @@ def run_folder(args: argparse.Namespace, tty: bool, options: dict) -> int:
     start = time.perf_counter()
     with folder_lock(out_dir):
         previous = {} if force else read_manifest(manifest_path)
-        names = [o.name for o in outputs] + [MANIFEST_NAME]
-        remove_temporaries(out_dir, names)  # left by a run that was killed
+        names_in: dict[Path, list[str]] = {out_dir: [MANIFEST_NAME]}  # output names by folder
+        for o in outputs:
+            names_in.setdefault(o.parent, []).append(o.name)
+        for folder, names in names_in.items():
+            remove_temporaries(folder, names)  # left by a run that was killed
         entries, tasks, stamps = [], [], {}
-        for i, (inp, out) in enumerate(zip(inputs, outputs)):
+        for i, (inp, out, rel) in enumerate(zip(inputs, outputs, places)):
             entry = {
-                "input": inp.name,
-                "output": out.name,
+                "input": rel.as_posix(),
+                "output": out.relative_to(out_dir).as_posix(),
                 "status": "pending",
                 "settings_key": key,
                 "profile": readable["profile"],
@@ -416,7 +425,7 @@ def run_folder(args: argparse.Namespace, tty: bool, options: dict) -> int:
             except OSError as exc:
                 entries.append(entry | {"status": "failed", "error": f"{inp}: {describe_os_error(exc)}"})
                 continue
-            prev = previous.get(inp.name)
+            prev = previous.get(entry["input"])
             if not force and is_complete(prev, key, stamps[i], out):
                 entries.append(prev | {"status": "skipped"})
                 continue
@@ -510,7 +519,8 @@ def run_folder(args: argparse.Namespace, tty: bool, options: dict) -> int:
                     worker_cpu_s=sum(e["cpu_s"] for e in done),
                 )
             book.close()
-            remove_temporaries(out_dir, names)
+            for folder, names in names_in.items():
+                remove_temporaries(folder, names)
     if not tty:  # the bar did not show them; say them once, one line each
         for line in failures:
             print(f"kinect-ukf: error: {line}", file=sys.stderr)

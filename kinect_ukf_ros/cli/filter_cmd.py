@@ -155,6 +155,12 @@ def register(subparsers) -> None:
         "shows complete (default: skip them)",
     )
     p.add_argument(
+        "--recursive",
+        action="store_true",
+        help="folder INPUT: the recordings of its sub-folders too, each output in the same sub-folder of "
+        "OUTPUT (a dataset kept in folders, such as KIMORE's)",
+    )
+    p.add_argument(
         "--scheduler",
         metavar="ADDRESS",
         default=None,

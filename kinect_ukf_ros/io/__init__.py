@@ -148,8 +148,9 @@ def read_recording(path: Path | str, topic: str | None = None, convention: str |
     return _LINE_PARSERS[fmt](path, itertools.chain([first], lines))
 
 
-def list_recordings(folder: Path | str) -> list[Path]:
-    """The recordings in a folder (not recursive), sorted by name.
+def list_recordings(folder: Path | str, recursive: bool = False) -> list[Path]:
+    """The recordings in a folder (``recursive``: and in its sub-folders, as :func:`find_recordings`
+    finds them), sorted by name.
 
     Files ending in :data:`RECORDING_SUFFIXES` (any case) and ROS 2 bags (bag folders,
     ``.mcap`` files) are taken, except hidden ones and earlier outputs of the filter command
@@ -172,13 +173,17 @@ def list_recordings(folder: Path | str) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise file_error(folder, "no such folder")
+    if recursive:
+        found = [p for p in find_recordings([folder]) if p != folder]
+        if not found:
+            raise file_error(folder, "folder with no recordings in it or in its sub-folders")
+        return found
     found = _recordings_in(folder)
     if not found:
         below = [d for d in sorted(folder.rglob("*")) if d.is_dir() and _recordings_in(d)]
         hint = (
             f"; {len(below)} of its sub-folders {'holds' if len(below) == 1 else 'hold'} some (e.g. {below[0]}): "
-            "a folder run takes one folder's "
-            "files, `kinect-ukf evaluate --recordings` searches sub-folders"
+            "add --recursive to take them"
             if below
             else ""
         )
