@@ -62,16 +62,30 @@ def _last_second(share, spine_state=TrackingState.TRACKED):
 
 def test_the_pelvis_tilt_is_found_from_the_trunk_and_the_hip_flexes_with_it():
     pelvis, hip, joints = _last_second(TILT_RAD / LEAN_RAD)
-    # The prior's pull is shared with the other angles' neutral-posture priors (the hips', the ankles'):
-    # the tilt comes out 0.173 rad, within 15 %.
-    assert pelvis == pytest.approx(TILT_RAD, abs=0.03)
-    assert hip == pytest.approx(TILT_RAD, abs=0.03)  # the vertical thighs against the tilted pelvis
+    # 0.196 rad: the other angles' neutral-posture priors hold a little back (0.173 while the calibration
+    # took the hips' directions with the pelvis upright).
+    assert pelvis == pytest.approx(TILT_RAD, abs=0.01)
+    assert hip == pytest.approx(TILT_RAD, abs=0.01)  # the vertical thighs against the tilted pelvis
     # Without the trunk the joints alone leave the tilt near upright, the hips near straight.
     for share, state in ((0.0, TrackingState.TRACKED), (0.5, TrackingState.NOT_TRACKED)):
         p, h, upright = _last_second(share, state)
         assert p < 0.5 * TILT_RAD and h < 0.5 * TILT_RAD, (share, state, p, h)
         # The tilt lies where the chain's joints barely look: both fit them within a centimetre.
         assert np.abs(joints - upright).max() < 0.01
+
+
+def test_calibration_takes_the_hip_directions_in_the_pelvis_frame_the_prior_holds():
+    """The root-to-hip directions are the pelvis frame's: given the window's tilt they come out as the
+    chain's own, whose hips a tilted pelvis moved (not rotated by the tilt)."""
+    from kinect_ukf_ros.core.calibration import calibrate
+
+    t, positions, states = _standing_leaning(seconds=1.0)
+    truth = chain_directions("lower")
+    hips = np.flatnonzero(LOWER.fixed_link_mask)
+    tilted = calibrate(LOWER, positions, states, np.full(len(t), TILT_RAD))
+    assert np.abs(tilted.directions[hips] - truth[hips]).max() < 1e-9
+    upright = calibrate(LOWER, positions, states)  # as without the share: the tilt taken for upright
+    assert np.abs(upright.directions[hips] - truth[hips]).max() > 0.02
 
 
 def test_the_shipped_profiles_share_and_a_bad_share_is_refused():

@@ -103,7 +103,14 @@ def rot_y(angle: float) -> np.ndarray:
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
-def calibrate(chain: Chain, positions_m: np.ndarray, states: np.ndarray) -> Calibration:
+def rot_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def calibrate(
+    chain: Chain, positions_m: np.ndarray, states: np.ndarray, root_flexion_rad: np.ndarray | None = None
+) -> Calibration:
     """Calibrate ``chain`` on a window of frames.
 
     Parameters
@@ -158,7 +165,9 @@ def calibrate(chain: Chain, positions_m: np.ndarray, states: np.ndarray) -> Cali
         if both.any():
             vecs = positions_m[both, c] - positions_m[both, root]
             frame_yaws = yaw_from_line(positions_m[both, jl], positions_m[both, jr])
-            local = np.stack([rot_y(a).T @ v for a, v in zip(frame_yaws, vecs)])
+            tilts = np.zeros(len(vecs)) if root_flexion_rad is None else np.asarray(root_flexion_rad)[both]
+            # The root's frame R = Rx(-flexion) Ry(yaw) (chains.MIDLINE signs; no abduction): local = R^T v.
+            local = np.stack([rot_y(a).T @ (rot_x(-f).T @ v) for a, f, v in zip(frame_yaws, tilts, vecs)])
             mean = local.mean(axis=0)
             norm = np.linalg.norm(mean)
             directions[i] = mean / norm if norm > 1e-9 else default

@@ -417,12 +417,19 @@ class ChainFilter:
         self._buffer = []
         pos = np.stack([b[1] for b in buf])
         st = np.stack([b[2] for b in buf])
-        self.calibration = calibrate(self.chain, pos, st)
+        tilts = None
+        if self._trunk_share:  # the root-to-hip directions in the pelvis frame the prior will hold
+            leans = [self._trunk_lean(p, s) for _, p, s in buf]
+            tilts = np.array([0.0 if v is None else self._trunk_share * v for v in leans])
+        self.calibration = calibrate(self.chain, pos, st, tilts)
         self._window_start = buf[0][0]
         self._directions = self.calibration.directions
         self._fk_args = kernel_arguments(self.chain, self._directions)
         self._hx_by_mask = {}
-        self._new_ukf(initial_state(self.chain, self.calibration, self.profile.initial_posture))
+        x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)
+        if tilts is not None:
+            x0[self.chain.angle_idx[self.chain.dof_names.index("pelvis_flexion")]] = float(np.median(tilts))
+        self._new_ukf(x0)
         out = []
         for t, p, s in buf:
             r = self._step(t, p, s)
