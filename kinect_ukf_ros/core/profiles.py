@@ -262,10 +262,15 @@ class ProcessCovariance:
         return Q.reshape(self._n, self._n)
 
 
-def _positive(name: str, key: str, value: Any) -> float:
+def _number(name: str, key: str, value: Any) -> float:
+    """``value`` as a float if it is an int or a float (True, a string or None is a ProfileError)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ProfileError(f"profile {name!r}: {key} must be a number, got {value!r}")
-    value = float(value)
+    return float(value)
+
+
+def _positive(name: str, key: str, value: Any) -> float:
+    value = _number(name, key, value)
     if not math.isfinite(value) or value <= 0.0:
         raise ProfileError(f"profile {name!r}: {key} must be a positive finite number, got {value!r}")
     return value
@@ -273,9 +278,7 @@ def _positive(name: str, key: str, value: Any) -> float:
 
 def _share(name: str, key: str, value: Any) -> float:
     """A fraction from 0 to 1 (a number; NaN, inf or True is a ProfileError)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProfileError(f"profile {name!r}: {key} must be a number, got {value!r}")
-    value = float(value)
+    value = _number(name, key, value)
     if not 0.0 <= value <= 1.0:
         raise ProfileError(f"profile {name!r}: {key} must be from 0 to 1, got {value!r}")
     return value
