@@ -159,6 +159,11 @@ def test_a_folder_whose_recordings_lie_in_sub_folders_says_where(tmp_path):
         list_recordings(tmp_path / "E_ID1")
     assert str(err.value).startswith(f"{tmp_path / 'E_ID1'}: folder with no recordings")
     assert f"1 of its sub-folders holds some (e.g. {folder})" in str(err.value)
+    # Only the sub-folders --recursive would take: not a hidden one.
+    kimore_folder(tmp_path / "E_ID2" / ".cache")
+    with pytest.raises(UserError) as err:
+        list_recordings(tmp_path / "E_ID2")
+    assert str(err.value).endswith("folder with no recordings (no *.csv, *.skeleton, *.txt files)")
 
 
 def test_find_recordings_skips_partners_and_outputs(tmp_path):

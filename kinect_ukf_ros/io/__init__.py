@@ -180,7 +180,10 @@ def list_recordings(folder: Path | str, recursive: bool = False) -> list[Path]:
         return found
     found = _recordings_in(folder)
     if not found:
-        below = [d for d in sorted(folder.rglob("*")) if d.is_dir() and _recordings_in(d)]
+        try:  # the sub-folders --recursive would take (hidden ones and bags' insides skipped)
+            below = sorted({p.parent for p in find_recordings([folder])})
+        except UserError:
+            below = []
         hint = (
             f"; {len(below)} of its sub-folders {'holds' if len(below) == 1 else 'hold'} some (e.g. {below[0]}): "
             "add --recursive to take them"
