@@ -373,7 +373,9 @@ class ChainFilter:
         # not; upright where that share is 0 or the frame lacks either joint (_trunk_lean).
         share = self.profile.pelvis_tilt_trunk_share
         self._trunk_share = share if share > 0.0 and "pelvis_flexion" in names else 0.0
-        self._tilt_prior_pos = prior.index(names.index("pelvis_flexion")) if self._trunk_share else -1
+        tilt_dof = names.index("pelvis_flexion") if self._trunk_share else -1
+        self._tilt_prior_pos = prior.index(tilt_dof) if self._trunk_share else -1  # its place in the prior
+        self._tilt_state_idx = int(self.chain.angle_idx[tilt_dof]) if self._trunk_share else -1  # in the state
         self._trunk_tilt: float | None = None
 
     def _prior_for(self, used: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -428,7 +430,7 @@ class ChainFilter:
         self._hx_by_mask = {}
         x0 = initial_state(self.chain, self.calibration, self.profile.initial_posture)
         if tilts is not None:
-            x0[self.chain.angle_idx[self.chain.dof_names.index("pelvis_flexion")]] = float(np.median(tilts))
+            x0[self._tilt_state_idx] = float(np.median(tilts))
         self._new_ukf(x0)
         out = []
         for t, p, s in buf:
